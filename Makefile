@@ -1,0 +1,32 @@
+# hairocl: `make demo` and `make test` each create the virtual environment on demand.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+DEMO   ?= demo-out
+
+.PHONY: demo test venv bench clean
+
+$(BIN)/hairocl: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip setuptools wheel
+	$(BIN)/python -m pip install -q -e ".[test]"
+	@touch $@
+
+venv: $(BIN)/hairocl
+
+# Demo: a small synthetic capture, every stage that exists so far, and a preview picture.
+demo: venv
+	$(BIN)/hairocl devices
+	$(BIN)/hairocl synth $(DEMO)/capture --preset small
+	$(BIN)/hairocl info $(DEMO)/capture
+	$(BIN)/hairocl sheet $(DEMO)/capture $(DEMO)/preview.png --labels --columns 3
+	@echo "demo results: $(DEMO)/capture (capture), $(DEMO)/preview.png (views and masks)"
+
+test: venv
+	$(BIN)/python -m pytest -q -ra
+
+bench: venv
+	$(BIN)/python -m bench all --json bench/results.json
+
+clean:
+	rm -rf $(DEMO) build dist *.egg-info

@@ -1,0 +1,1 @@
+"""The hairocl benchmark harness: ``python -m bench STAGE`` (see bench/__main__.py)."""

@@ -1,0 +1,21 @@
+"""hairocl: video-based modeling of dynamic hair on OpenCL.
+
+capture -> maps -> volume -> strands -> outputs; see DESIGN.md and ALGORITHM.md.
+"""
+
+from __future__ import annotations
+
+from .cameras import Camera, read_cameras_json, read_colmap, read_opencv_yaml
+from .capture import Capture, CaptureError, load_capture
+from .config import Config
+from .device import (DeviceMemoryError, KernelBuildError, choose_device, get_runtime,
+                     list_devices)
+from . import synth
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Camera", "Capture", "CaptureError", "Config", "DeviceMemoryError", "KernelBuildError",
+    "choose_device", "get_runtime", "list_devices", "load_capture", "read_cameras_json",
+    "read_colmap", "read_opencv_yaml", "synth", "__version__",
+]

@@ -1,0 +1,119 @@
+"""The ``hairocl`` command line. A subcommand appears here only once it works."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from .errors import CaptureError
+
+
+def _fail(msg: str) -> None:
+    click.secho(f"error: {msg}", fg="red", err=True)
+    sys.exit(2)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="hairocl")
+def main() -> None:
+    """hairocl: animated 3D hair strands from synchronized multi-view video (OpenCL)."""
+
+
+@main.command()
+@click.option("--check", is_flag=True, help="Build and run a probe kernel on each device.")
+def devices(check: bool) -> None:
+    """List OpenCL platforms and devices (the index is what --device takes)."""
+    from .device import choose_device, list_devices, probe
+    rows = list_devices()
+    if not rows:
+        _fail("no OpenCL device found: install PoCL (pip install 'pyopencl[pocl]') or a driver")
+    try:
+        default = choose_device()
+        default_name = default.name.strip()
+    except LookupError as exc:
+        default_name = f"none ({exc})"
+    for r in rows:
+        line = r.describe()
+        if check:
+            try:
+                err = probe(str(r.index))
+                line += f"  probe max error {err:.1e} {'ok' if err < 1e-5 else 'FAILED'}"
+            except Exception as exc:  # report, keep listing
+                line += f"  probe FAILED: {str(exc).splitlines()[0]}"
+        click.echo(line)
+    click.echo(f"default: {default_name}  (choose with --device INDEX|NAME or PYOPENCL_CTX)")
+
+
+@main.command()
+@click.argument("capture", type=click.Path(path_type=Path))
+def info(capture: Path) -> None:
+    """Validate a capture and print a summary of it."""
+    from .capture import load_capture
+    try:
+        cap = load_capture(capture)
+    except CaptureError as exc:
+        _fail(str(exc))
+    click.echo(cap.summary())
+
+
+@main.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--preset", type=click.Choice(["small", "paper"]), default="small", show_default=True)
+@click.option("--hairs", type=int, help="Number of strands (preset's by default).")
+@click.option("--frames", type=int, help="Number of frames.")
+@click.option("--style", type=click.Choice(["straight", "wavy", "curly"]), help="Groom style.")
+@click.option("--rig", type=click.Choice(["paper", "ring"]), help="Camera rig.")
+@click.option("--cameras", type=int, help="Number of cameras.")
+@click.option("--size", type=str, help="Image size WxH, e.g. 640x480.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--sheet/--no-sheet", default=True, show_default=True,
+              help="Also write a contact sheet of frame 0 (OUT/contact_sheet.png).")
+def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed, sheet) -> None:
+    """Make a synthetic capture with ground truth in OUT."""
+    import time
+    from . import synth as synth_mod
+    width = height = None
+    if size:
+        try:
+            width, height = (int(v) for v in size.lower().split("x"))
+        except ValueError:
+            _fail(f"--size '{size}' is not WxH")
+    t0 = time.perf_counter()
+    try:
+        path = synth_mod.make_capture(out, preset, hairs=hairs, frames=frames, style=style,
+                                      rig=rig, cameras=cameras, width=width, height=height,
+                                      seed=seed)
+    except ValueError as exc:
+        _fail(str(exc))
+    dt = time.perf_counter() - t0
+    click.echo(f"synthetic capture written to {path} in {dt:.1f} s")
+    if sheet:
+        from .capture import load_capture
+        from .preview import contact_sheet
+        cs = contact_sheet(load_capture(path), path / "contact_sheet.png")
+        click.echo(f"contact sheet: {cs}")
+
+
+@main.command()
+@click.argument("capture", type=click.Path(path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--frame", type=int, default=0, show_default=True, help="Frame index (from 0).")
+@click.option("--labels", is_flag=True, help="Show the capture's masks beside each view.")
+@click.option("--columns", type=int, default=4, show_default=True)
+def sheet(capture: Path, out: Path, frame: int, labels: bool, columns: int) -> None:
+    """Write a contact sheet of every camera's view of one frame to OUT (PNG)."""
+    from .capture import load_capture
+    from .preview import contact_sheet
+    try:
+        cap = load_capture(capture)
+        if not 0 <= frame < cap.n_frames:
+            _fail(f"--frame {frame}: the capture has frames 0..{cap.n_frames - 1}")
+        click.echo(contact_sheet(cap, out, frame, columns, labels=labels))
+    except CaptureError as exc:
+        _fail(str(exc))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

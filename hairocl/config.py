@@ -1,0 +1,235 @@
+"""Every parameter of ALGORITHM.md, by stage, with the paper's defaults and units.
+
+Lengths are metres, angles degrees unless a name says otherwise, pixel sizes pixels.
+Each field's metadata carries its unit and a note; where the paper is silent or
+self-contradictory the note says what was chosen. Loaded from TOML (``[growth]``,
+``[orientation]``, …), overridden with ``section.key=value`` strings (the CLI's
+``--set``), and written back resolved into every result folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+def _p(default: Any, unit: str, doc: str):
+    """A parameter field with its unit and a note on where its value comes from."""
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: json.loads(json.dumps(default)),
+                     metadata={"unit": unit, "doc": doc})
+    return field(default=default, metadata={"unit": unit, "doc": doc})
+
+
+@dataclass
+class SegmentConfig:
+    """HSV chroma keying (paper §4): background key, then skin key, dark pixels are hair."""
+
+    background_hue: float = _p(120.0, "deg", "green screen hue (OpenCV hue x2)")
+    background_hue_tol: float = _p(30.0, "deg", "hue distance still keyed as background")
+    background_min_saturation: float = _p(0.25, "1", "background must be at least this saturated")
+    background_min_value: float = _p(0.15, "1", "pixels darker than this are never background")
+    skin_hue: float = _p(20.0, "deg", "skin hue")
+    skin_hue_tol: float = _p(14.0, "deg", "hue distance still keyed as skin")
+    skin_min_saturation: float = _p(0.2, "1", "skin saturation range, low end")
+    skin_max_saturation: float = _p(0.75, "1", "skin saturation range, high end")
+    skin_min_value: float = _p(0.35, "1", "skin is at least this bright")
+    dark_value: float = _p(0.12, "1", "very dark pixels count as foreground hair (paper §4)")
+
+
+@dataclass
+class OrientationConfig:
+    """The oriented filter bank (ALGORITHM.md, 2D orientation)."""
+
+    angles: int = _p(64, "count", "K angles theta_i = i*pi/K; the field uses 32 to 180")
+    wavelengths: list = _p([2.0, 4.0], "px", "paper's lambda = 2, 4, read as the across-strand "
+                                             "Gaussian scale of the filter")
+    elongation: float = _p(3.0, "1", "along-strand sigma / across-strand sigma")
+    radius_sigmas: float = _p(3.0, "1", "kernel half-size in sigmas (of the larger axis)")
+    max_confidence: float = _p(100.0, "1/rad^2", "confidence 1/sigma^2 is clamped here")
+
+
+@dataclass
+class VolumeConfig:
+    """Visual hull, distance fields, visibility (paper §3.1, §3.2)."""
+
+    voxel_size: float = _p(2e-3, "m", "grid spacing of the carve and the distance fields")
+    margin: float = _p(0.15, "m", "box around the scalp mesh, before it is cut to the views")
+    visibility_eps_voxels: float = _p(2.0, "voxels", "depth test slack, scaled by 1/|n.v|")
+
+
+@dataclass
+class RootsConfig:
+    """Hair roots and initial directions (paper §4, ALGORITHM.md)."""
+
+    count: int = _p(5000, "count", "Saff-Kuijlaars directions cast onto the scalp")
+    scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up")
+    face_exclusion: float = _p(60.0, "deg", "no roots within this angle of the face direction, "
+                                            "below the brow")
+
+
+@dataclass
+class GrowthConfig:
+    """Temporally consistent growth (paper §3.3, Eq. 3-9; ALGORITHM.md departures)."""
+
+    segment_length: float = _p(0.8e-3, "m", "Ls (paper §4: 0.8 mm)")
+    r0: float = _p(20e-3, "m", "R0, the curvature threshold radius (paper: typically 20 mm)")
+    distance: str = _p("chord", "-", "'chord' |a-b|^2 (default) or 'paper' (1-a.b)^2")
+    alpha1: float = _p(10.0, "1", "weight of E_s (chord default)")
+    alpha2: float = _p(10.0, "1", "weight of E_SS (chord default)")
+    alpha3: float = _p(0.01, "1", "weight of E_C; starting value from a 2.5 mm run")
+    alpha4: float = _p(1.0, "1", "weight of E_B")
+    w_min: float = _p(0.1, "1", "W(l) = w_min + (1 - w_min) exp(-s / w_scale)")
+    w_scale: float = _p(50e-3, "m", "length scale of W(l); s is the length grown so far")
+    a1: float = _p(0.0, "m", "E_B^S ramp: zero penalty for ld >= a2, full at ld = a1")
+    a2: float = _p(3e-3, "m", "E_B^S ramp start")
+    b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1")
+    b2: float = _p(3e-3, "m", "E_B^H ramp start")
+    degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this")
+    stop: str = _p("band", "-", "'band' (default: fraction or depth out) or 'paper' (any frame out)")
+    stop_fraction: float = _p(0.3, "1", "band rule: stop when more than this share of frames is out")
+    stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside")
+    max_length: float = _p(0.6, "m", "length limit of one hair")
+    max_iterations: int = _p(20, "count", "Levenberg-Marquardt iterations per segment")
+    tolerance: float = _p(1e-6, "1", "relative energy decrease that ends the iterations")
+    damping: float = _p(1e-3, "1", "initial Levenberg-Marquardt damping")
+    batch_size: int = _p(0, "hairs", "hairs per launch; 0 chooses from device memory")
+
+
+@dataclass
+class NoiseConfig:
+    """Noisy-hair removal (Eq. 10)."""
+
+    threshold: float = _p(-1.0, "1/m", "E_N threshold; negative means median + mad_k x MAD")
+    mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation")
+
+
+SECTIONS = {"segment": SegmentConfig, "orientation": OrientationConfig, "volume": VolumeConfig,
+            "roots": RootsConfig, "growth": GrowthConfig, "noise": NoiseConfig}
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that cannot be used."""
+
+
+@dataclass
+class Config:
+    """All stages' parameters."""
+
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    orientation: OrientationConfig = field(default_factory=OrientationConfig)
+    volume: VolumeConfig = field(default_factory=VolumeConfig)
+    roots: RootsConfig = field(default_factory=RootsConfig)
+    growth: GrowthConfig = field(default_factory=GrowthConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "config") -> "Config":
+        cfg = cls()
+        for sec, values in data.items():
+            if sec not in SECTIONS:
+                raise ConfigError(f"{source}: unknown section [{sec}] "
+                                  f"(known: {', '.join(SECTIONS)})")
+            if not isinstance(values, dict):
+                raise ConfigError(f"{source}: [{sec}] must be a table")
+            for key, value in values.items():
+                cfg.set(f"{sec}.{key}", value, source)
+        return cfg
+
+    @classmethod
+    def load(cls, path: str | Path | None) -> "Config":
+        """Defaults, or a TOML file's values over them."""
+        if path is None:
+            return cls()
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: file is missing") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+        return cls.from_dict(data, str(p))
+
+    def set(self, dotted: str, value: Any, source: str = "override") -> None:
+        """Set ``section.key`` to a value, converted to the field's type."""
+        sec, _, key = dotted.partition(".")
+        if sec not in SECTIONS or not key:
+            raise ConfigError(f"{source}: '{dotted}' is not section.key "
+                              f"(sections: {', '.join(SECTIONS)})")
+        obj = getattr(self, sec)
+        fields = {f.name: f for f in dataclasses.fields(obj)}
+        if key not in fields:
+            raise ConfigError(f"{source}: [{sec}] has no parameter '{key}' "
+                              f"(has: {', '.join(fields)})")
+        current = getattr(obj, key)
+        try:
+            if isinstance(value, str) and not isinstance(current, str):
+                value = tomllib.loads(f"v = {value}")["v"]
+            if isinstance(current, bool):
+                value = bool(value)
+            elif isinstance(current, int):
+                if float(value) != int(value):
+                    raise ValueError("not an integer")
+                value = int(value)
+            elif isinstance(current, float):
+                value = float(value)
+            elif isinstance(current, list):
+                value = [float(v) for v in value]
+            elif isinstance(current, str):
+                value = str(value)
+        except (ValueError, TypeError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"{source}: {dotted} = {value!r}: expected "
+                              f"{type(current).__name__} ({exc})") from None
+        setattr(obj, key, value)
+
+    def with_overrides(self, overrides: list[str] | dict | None) -> "Config":
+        """A copy with ``section.key=value`` overrides applied."""
+        cfg = Config.from_dict(self.to_dict())
+        items = overrides.items() if isinstance(overrides, dict) else \
+            (o.split("=", 1) if "=" in o else (o, None) for o in (overrides or []))
+        for k, v in items:
+            if v is None:
+                raise ConfigError(f"override '{k}' is not section.key=value")
+            cfg.set(k.strip(), v.strip() if isinstance(v, str) else v)
+        return cfg
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        """The resolved configuration as TOML, each value with its unit and note."""
+        lines = []
+        for sec in SECTIONS:
+            obj = getattr(self, sec)
+            lines.append(f"[{sec}]")
+            for f in dataclasses.fields(obj):
+                v = getattr(obj, f.name)
+                lines.append(f"{f.name} = {_toml_value(v)}  # [{f.metadata['unit']}] "
+                             f"{f.metadata['doc']}")
+            lines.append("")
+        return "\n".join(lines)
+
+    def save(self, path: str | Path) -> None:
+        from .io import atomic_write_text
+        atomic_write_text(path, self.to_toml())
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")

@@ -1,0 +1,154 @@
+"""Synthetic captures with ground truth: a groom on a head, in a fan's wind, filmed by a rig.
+
+``make_capture(out, preset="small", ...)`` writes a folder in the capture contract
+(capture.toml, cameras.json, images/, masks/, scalp.obj, groundtruth/strands.npz). The
+same arguments give the same bytes: every random draw comes from the seed, images are
+rendered independently per (camera, frame), and archives carry fixed timestamps.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..cameras import write_cameras_json
+from ..io import atomic_write_bytes, atomic_write_text, save_npz, write_png
+from .groom import STYLES, Groom, animate, make_groom
+from .head import EllipsoidHead, write_obj
+from .render import head_view, render_view
+from .rig import RIGS, paper_rig, ring_rig
+
+__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "make_capture", "EllipsoidHead"]
+
+
+@dataclass(frozen=True)
+class SynthSpec:
+    """Everything that determines a synthetic capture."""
+
+    hairs: int = 300
+    frames: int = 4
+    style: str = "straight"
+    rig: str = "paper"
+    cameras: int = 5
+    width: int = 240
+    height: int = 180
+    length: float = 0.14            # m, mean strand length
+    segment: float = 2e-3           # m, ground-truth point spacing
+    strand_width_px: float = 1.5    # rendered strand width (a wisp of a few hairs)
+    fps: float = 30.0
+    wind_strength: float = 0.45     # rad at the tip
+    seed: int = 0
+
+
+PRESETS = {
+    "small": SynthSpec(),
+    "paper": SynthSpec(hairs=5000, frames=30, cameras=12, width=640, height=480,
+                       length=0.16),
+}
+
+
+def _light(head: EllipsoidHead) -> np.ndarray:
+    v = np.array([-0.5, -0.4, 0.75])
+    return v / np.linalg.norm(v)
+
+
+def build_rig(spec: SynthSpec, head: EllipsoidHead):
+    """The cameras of a spec, aimed a little below the head centre (where hair hangs)."""
+    target = head.centre - head.up * 0.04
+    if spec.rig == "paper":
+        side = np.array([-1.0, 0.0, 0.0])  # the subject's right side (face is -y)
+        return paper_rig(target, side, head.up, spec.cameras, spec.width, spec.height)
+    if spec.rig == "ring":
+        return ring_rig(target, head.up, spec.cameras, spec.width, spec.height)
+    raise ValueError(f"rig '{spec.rig}' is not one of {', '.join(RIGS)}")
+
+
+# worker state, inherited through fork
+_JOB: dict = {}
+
+
+def _render_job(args: tuple[int, int]) -> tuple[int, int]:
+    j, k = args
+    cams, hvs, pos, groom, light, spec, out = (
+        _JOB[n] for n in ("cams", "hvs", "pos", "groom", "light", "spec", "out"))
+    rng = np.random.default_rng([spec.seed, 7919, j, k])
+    img, labels = render_view(cams[j], hvs[j], pos[:, k], groom.colours, light,
+                              spec.strand_width_px, rng)
+    name = cams[j].name
+    write_png(out / "images" / name / f"{k:06d}.png", img)
+    write_png(out / "masks" / name / f"{k:06d}.png", labels)
+    return j, k
+
+
+def _capture_toml(spec: SynthSpec, head: EllipsoidHead, preset: str) -> str:
+    fields = "\n".join(f"# {k} = {v!r}" for k, v in asdict(spec).items())
+    return (f'name = "synth-{preset}-{spec.style}-{spec.rig}-s{spec.seed}"\n'
+            f'units = "m"\nup = "+z"\nfps = {spec.fps!r}\nframes = {spec.frames}\n'
+            f'scalp = "scalp.obj"\nscalp_kind = "head"\n'
+            f'face = [{", ".join(repr(float(x)) for x in head.face)}]\n'
+            f'scalp_centre = [{", ".join(repr(float(x)) for x in head.centre)}]\n'
+            f'cameras = "cameras.json"\n\n# made by hairocl.synth with:\n{fields}\n')
+
+
+def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
+                 workers: int | None = None, **overrides) -> Path:
+    """Write a synthetic capture to ``out`` and return its path.
+
+    ``overrides`` replace fields of the preset's :class:`SynthSpec` (hairs, frames,
+    style, rig, cameras, width, height, seed, …).
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"preset '{preset}' is not one of {', '.join(PRESETS)}")
+    spec = replace(PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None})
+    if spec.style not in STYLES:
+        raise ValueError(f"style '{spec.style}' is not one of {', '.join(STYLES)}")
+    if spec.hairs < 1 or spec.frames < 1 or spec.cameras < 1:
+        raise ValueError("hairs, frames and cameras must be at least 1")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(spec.seed)
+    head = EllipsoidHead()
+    cams = build_rig(spec, head)
+    groom: Groom = make_groom(head, spec.hairs, spec.style, spec.length, spec.segment, rng)
+    wind = np.array([0.0, 1.0, 0.15])
+    pos = animate(groom, head, spec.frames, spec.fps, wind / np.linalg.norm(wind),
+                  spec.wind_strength)
+    light = _light(head)
+
+    atomic_write_text(out / "capture.toml", _capture_toml(spec, head, preset))
+    write_cameras_json(cams, out / "cameras.json")
+    mesh = head.mesh()
+    atomic_write_bytes(out / "scalp.obj", write_obj(None, mesh.vertices, mesh.faces))
+    save_npz(out / "groundtruth" / "strands.npz", positions=pos,
+             point_count=groom.point_count.astype(np.int32), roots=groom.roots,
+             root_normals=head.normal(groom.roots), colours=groom.colours,
+             segment_length=np.float64(spec.segment), fps=np.float64(spec.fps))
+
+    hvs = [head_view(c, head, light) for c in cams]
+    _JOB.update(cams=cams, hvs=hvs, pos=pos, groom=groom, light=light, spec=spec, out=out)
+    jobs = [(j, k) for k in range(spec.frames) for j in range(len(cams))]
+    n_workers = workers or min(len(jobs), os.cpu_count() or 1)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc="synth: render", unit="img")
+    try:
+        if n_workers > 1 and "fork" in mp.get_all_start_methods():
+            with mp.get_context("fork").Pool(n_workers) as pool:
+                for _ in pool.imap_unordered(_render_job, jobs, chunksize=1):
+                    if bar:
+                        bar.update()
+        else:
+            for job in jobs:
+                _render_job(job)
+                if bar:
+                    bar.update()
+    finally:
+        if bar:
+            bar.close()
+        _JOB.clear()
+    return out

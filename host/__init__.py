@@ -1,0 +1,1 @@
+"""The batch host: many reconstructions over many devices (see DESIGN.md)."""

@@ -1,0 +1,41 @@
+"""Configuration: defaults from the paper, TOML round trip, overrides, clear errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from hairocl.config import Config, ConfigError
+
+
+def test_paper_defaults():
+    c = Config()
+    assert c.growth.segment_length == pytest.approx(0.8e-3)
+    assert c.growth.r0 == pytest.approx(20e-3)
+    assert c.orientation.wavelengths == [2.0, 4.0]
+    assert c.growth.distance == "chord" and c.growth.stop == "band"
+    assert c.roots.count == 5000
+
+
+def test_toml_round_trip(tmp_path):
+    c = Config().with_overrides(["growth.alpha3=0.05", "orientation.angles=32",
+                                 "growth.distance=paper", "orientation.wavelengths=[1.5, 3]"])
+    p = tmp_path / "config.toml"
+    c.save(p)
+    d = Config.load(p)
+    assert d == c
+    assert d.growth.alpha3 == 0.05 and d.orientation.angles == 32
+    assert d.orientation.wavelengths == [1.5, 3.0]
+    assert "# [m] Ls" in p.read_text()
+
+
+def test_errors_name_the_problem(tmp_path):
+    with pytest.raises(ConfigError, match=r"\[growth\] has no parameter 'alpha9'"):
+        Config().with_overrides(["growth.alpha9=1"])
+    with pytest.raises(ConfigError, match="unknown section"):
+        Config.from_dict({"grow": {}})
+    with pytest.raises(ConfigError, match="expected int"):
+        Config().with_overrides(["orientation.angles=2.5"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[growth\nalpha1 = ")
+    with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
+        Config.load(bad)

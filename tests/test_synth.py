@@ -1,0 +1,90 @@
+"""Synthetic captures: masks agree with the ground truth, motion keeps lengths, seeds repeat."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hairocl
+from hairocl.synth import EllipsoidHead
+
+VISIBLE_ON_HAIR = 0.95   # issue 2: share of visible ground-truth points on hair pixels
+LENGTH_TOL = 1e-5        # m: segment lengths constant across frames and along strands
+
+
+def _visible_points(cap, gt, j, k):
+    head = EllipsoidHead(centre=np.asarray(cap.scalp_centre))
+    cam = cap.cameras[j]
+    pts = gt["positions"][:, k].reshape(-1, 3)
+    pts = pts[np.isfinite(pts[:, 0])]
+    uv, z = cam.project(pts, return_depth=True)
+    seen = (z > 0) & cam.in_image(uv, margin=1.0) & ~head.occluded(cam.center, pts)
+    return uv[seen]
+
+
+def test_visible_truth_lands_on_hair_pixels(small_capture_dir):
+    cap = hairocl.load_capture(small_capture_dir)
+    gt = cap.groundtruth()
+    hits = total = 0
+    for j in range(cap.n_cameras):
+        for k in range(cap.n_frames):
+            uv = _visible_points(cap, gt, j, k)
+            m = cap.mask(j, k)
+            px = np.rint(uv).astype(int)
+            hits += int(np.sum(m[px[:, 1], px[:, 0]] == 2))
+            total += len(px)
+    assert total > 1000
+    assert hits / total >= VISIBLE_ON_HAIR, hits / total
+
+
+def test_motion_keeps_lengths_and_stays_off_the_head(small_capture_dir):
+    cap = hairocl.load_capture(small_capture_dir)
+    gt = cap.groundtruth()
+    pos = gt["positions"]
+    seg = np.linalg.norm(np.diff(pos, axis=2), axis=-1)
+    seg = seg[np.isfinite(seg)]
+    assert np.abs(seg - float(gt["segment_length"])).max() < LENGTH_TOL
+    tips = np.array([p[:, c - 1] for p, c in zip(pos, gt["point_count"])])  # [S, F, 3]
+    move = np.linalg.norm(tips[:, 1:] - tips[:, :1], axis=-1)
+    assert move.max() > 5e-3, "frames must differ"
+    assert np.allclose(pos[:, :, 0], pos[:, :1, 0]), "roots stay put"
+    head = EllipsoidHead(centre=np.asarray(cap.scalp_centre))
+    f = head.implicit(pos[np.isfinite(pos[..., 0])])
+    assert f.min() >= 1.0 - 1e-9, "no strand point inside the head"
+
+
+def _digest(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_same_bytes(tmp_path, small_capture_dir):
+    a = hairocl.synth.make_capture(tmp_path / "a", "small", progress=False, workers=1)
+    assert _digest(a) == _digest(small_capture_dir)  # parallel and serial rendering agree
+    b = hairocl.synth.make_capture(tmp_path / "b", "small", progress=False, seed=1)
+    assert _digest(a)["groundtruth/strands.npz"] != _digest(b)["groundtruth/strands.npz"]
+
+
+@pytest.mark.parametrize("style,rig", [("wavy", "ring"), ("curly", "paper")])
+def test_cli_synth_then_info(tmp_path, style, rig):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    out = tmp_path / "cap"
+    r = CliRunner().invoke(main, ["synth", str(out), "--hairs", "60", "--frames", "3",
+                                  "--style", style, "--rig", rig, "--cameras", "4",
+                                  "--size", "160x120", "--seed", "3"])
+    assert r.exit_code == 0, r.output
+    assert (out / "contact_sheet.png").is_file()
+    r = CliRunner().invoke(main, ["info", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "4: cam00 160x120" in r.output and "frames    3" in r.output
+
+
+def test_bad_synth_arguments():
+    with pytest.raises(ValueError, match="style 'spiky'"):
+        hairocl.synth.make_capture("/nonexistent/x", "small", style="spiky")
+    with pytest.raises(ValueError, match="preset 'huge'"):
+        hairocl.synth.make_capture("/nonexistent/x", "huge")
