@@ -53,9 +53,14 @@ class OrientationConfig:
     angles: int = _p(64, "count", "K angles theta_i = i*pi/K; the field uses 32 to 180")
     wavelengths: list = _p([2.0, 4.0], "px", "paper's lambda = 2, 4, read as the across-strand "
                                              "Gaussian scale of the filter")
-    elongation: float = _p(3.0, "1", "along-strand sigma / across-strand sigma")
+    elongation: float = _p(2.0, "1", "along-strand sigma / across-strand sigma")
+    harmonics: int = _p(5, "count", "odd angular harmonics m = 1, 3, ... steering the bank; "
+                                    "5 reproduce elongation-2 kernels to 0.6% (L2)")
     radius_sigmas: float = _p(3.0, "1", "kernel half-size in sigmas (of the larger axis)")
     max_confidence: float = _p(100.0, "1/rad^2", "confidence 1/sigma^2 is clamped here")
+    min_response: float = _p(1e-4, "luminance", "a pixel whose response curve spans less than "
+                                                "this has no direction (confidence 0); far below "
+                                                "one 8-bit step, above float32 round-off")
 
 
 @dataclass

@@ -1,0 +1,177 @@
+"""2D hair orientation per image: the steered filter bank on the device (ALGORITHM.md).
+
+The bank is K rotated anisotropic first-derivative-of-Gaussian kernels per scale
+(across-strand sigma = the paper's lambda, along-strand sigma = elongation x lambda),
+written in an angular-harmonic basis: K_theta(r, phi) = sum_{m odd} a_m(r) sin(m(phi - theta)).
+The truncation to ``harmonics`` terms *is* the bank's definition: the NumPy reference
+and the OpenCV peer use exactly these steered kernels (``FilterBank.kernels``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pyopencl as cl
+
+from .config import OrientationConfig
+from .device import Runtime, get_runtime
+from .io import to_gray_float
+
+TILE = 16
+QUADRATURE = 2048  # angular samples for the harmonic coefficients a_m(r)
+
+
+@dataclass(frozen=True)
+class FilterBank:
+    """One scale of the bank: taps inside the support disc and their basis weights."""
+
+    sigma: float
+    elongation: float
+    radius: int
+    harmonics: int
+    taps: np.ndarray     # [T, 2] int32 (dx, dy)
+    weights: np.ndarray  # [T, 2 * harmonics] float64: a_m sin(m phi), a_m cos(m phi) per m
+
+    @property
+    def orders(self) -> np.ndarray:
+        return np.arange(1, 2 * self.harmonics, 2)
+
+    def kernels(self, angles: int) -> np.ndarray:
+        """The steered kernels [K, 2R+1, 2R+1] (float64), indexed [k, dy + R, dx + R]."""
+        th = np.arange(angles) * np.pi / angles
+        m = self.orders
+        c, s = np.cos(np.outer(th, m)), np.sin(np.outer(th, m))   # [K, M]
+        S, C = self.weights[:, 0::2], self.weights[:, 1::2]        # [T, M]
+        vals = S @ c.T - C @ s.T                                   # [T, K]
+        n = 2 * self.radius + 1
+        out = np.zeros((angles, n, n))
+        out[:, self.taps[:, 1] + self.radius, self.taps[:, 0] + self.radius] = vals.T
+        return out
+
+
+def _dog(dx: np.ndarray, dy: np.ndarray, sigma: float, elongation: float) -> np.ndarray:
+    """The unrotated kernel: strand along +x, derivative across (along y)."""
+    return dy / sigma ** 2 * np.exp(-dy ** 2 / (2 * sigma ** 2)
+                                    - dx ** 2 / (2 * (elongation * sigma) ** 2))
+
+
+def make_bank(sigma: float, elongation: float, radius_sigmas: float,
+              harmonics: int) -> FilterBank:
+    """The harmonic basis of one scale, sampled at integer taps within the support disc."""
+    radius = int(np.ceil(radius_sigmas * max(1.0, elongation) * sigma))
+    d = np.arange(-radius, radius + 1)
+    dx, dy = (a.ravel() for a in np.meshgrid(d, d))
+    r = np.hypot(dx, dy)
+    keep = (r <= radius) & (r > 0)
+    dx, dy, r = dx[keep], dy[keep], r[keep]
+    phi = np.arctan2(dy, dx)
+    psi = np.linspace(0, 2 * np.pi, QUADRATURE, endpoint=False)
+    ring = _dog(r[:, None] * np.cos(psi), r[:, None] * np.sin(psi), sigma, elongation)
+    w = np.empty((len(r), 2 * harmonics))
+    for h, m in enumerate(range(1, 2 * harmonics, 2)):
+        a = 2.0 * (ring * np.sin(m * psi)).mean(axis=1)
+        w[:, 2 * h] = a * np.sin(m * phi)
+        w[:, 2 * h + 1] = a * np.cos(m * phi)
+    return FilterBank(float(sigma), float(elongation), radius, int(harmonics),
+                      np.stack([dx, dy], axis=1).astype(np.int32), w)
+
+
+@dataclass
+class OrientationMaps:
+    """Per-pixel strand-line angle in [0, pi) from +x towards +y (rows down), variance, confidence."""
+
+    theta: np.ndarray
+    variance: np.ndarray
+    confidence: np.ndarray
+
+
+def _as_images(images) -> np.ndarray:
+    """[N, H, W] grey or [N, H, W, C] colour (uint8, uint16 or float) as float32 luminance."""
+    arr = images if isinstance(images, np.ndarray) else np.stack([np.asarray(i) for i in images])
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim not in (3, 4):
+        raise ValueError(f"images must be [N, H, W] or [N, H, W, C], got shape {arr.shape}")
+    out = np.stack([to_gray_float(a) for a in arr])
+    return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+class OrientationBank:
+    """The filter-bank stage for one device and configuration; call it on image batches."""
+
+    def __init__(self, config: OrientationConfig | None = None,
+                 device: str | int | Runtime | None = None):
+        self.config = config or OrientationConfig()
+        self.rt = get_runtime(device)
+        c = self.config
+        if c.angles < 2:
+            raise ValueError(f"orientation.angles = {c.angles}: need at least 2")
+        self.banks = [make_bank(s, c.elongation, c.radius_sigmas, c.harmonics)
+                      for s in c.wavelengths]
+
+    @cached_property
+    def _device_banks(self):
+        out = []
+        th = np.arange(self.config.angles) * np.pi / self.config.angles
+        for i, b in enumerate(self.banks):
+            m = b.orders
+            trig = np.stack([np.cos(np.outer(th, m)), np.sin(np.outer(th, m))], axis=-1)
+            defines = {"RADIUS": b.radius, "NTAPS": len(b.taps), "NB": 2 * b.harmonics,
+                       "NANGLES": self.config.angles, "TILE": TILE,
+                       "MAX_CONF": float(self.config.max_confidence),
+                       "MIN_RESPONSE": float(self.config.min_response), "COMBINE": int(i > 0)}
+            k = self.rt.kernel("orientation", "orientation_bank", defines)
+            out.append((k, self.rt.to_device(b.taps, "taps"),
+                        self.rt.to_device(b.weights.astype(np.float32), "basis weights"),
+                        self.rt.to_device(trig.astype(np.float32), "angle table")))
+        return out
+
+    def __call__(self, images, masks: np.ndarray | None = None) -> OrientationMaps:
+        img = _as_images(images)
+        N, H, W = img.shape
+        if masks is not None:
+            masks = np.asarray(masks)
+            if masks.shape != img.shape:
+                raise ValueError(f"masks have shape {masks.shape}, images {img.shape}")
+            masks = np.ascontiguousarray(masks, dtype=np.uint8)
+        out = OrientationMaps(*(np.empty((N, H, W), np.float32) for _ in range(3)))
+        per_image = H * W * (4 * 4 + 1)
+        chunk = max(1, min(N, self.rt.fit_count(per_image, fraction=0.25)))
+        for s in range(0, N, chunk):
+            self._run(img[s:s + chunk], None if masks is None else masks[s:s + chunk],
+                      out, s)
+        if masks is not None:
+            for i in np.nonzero(~(masks == 2).reshape(N, -1).any(axis=1))[0]:
+                warnings.warn(f"image {i}: no hair pixels in its mask (confidence is 0)",
+                              stacklevel=2)
+        return out
+
+    def _run(self, img: np.ndarray, masks: np.ndarray | None, out: OrientationMaps,
+             start: int) -> None:
+        rt = self.rt
+        n, H, W = img.shape
+        d_img = rt.to_device(np.ascontiguousarray(img, dtype=np.float32), "images")
+        d_mask = rt.to_device(masks if masks is not None else np.zeros(1, np.uint8), "masks")
+        nbytes = n * H * W * 4
+        d_th, d_var, d_conf = (rt.empty(nbytes, "orientation maps") for _ in range(3))
+        gsize = (-(-W // TILE) * TILE, -(-H // TILE) * TILE, n)
+        for k, taps, weights, trig in self._device_banks:
+            k(rt.queue, gsize, (TILE, TILE, 1), d_img, d_mask, np.int32(masks is not None),
+              taps, weights, trig, np.int32(W), np.int32(H), d_th, d_var, d_conf)
+        for dst, src in ((out.theta, d_th), (out.variance, d_var), (out.confidence, d_conf)):
+            host = np.empty((n, H, W), np.float32)
+            cl.enqueue_copy(rt.queue, host, src)
+            dst[start:start + n] = host
+        rt.queue.finish()
+
+
+def orientation_maps(images, masks=None, config: OrientationConfig | None = None,
+                     device=None) -> OrientationMaps:
+    """Orientation, variance and confidence of every image ([N, H, W] or [N, H, W, C])."""
+    from .config import Config
+    if isinstance(config, Config):
+        config = config.orientation
+    return OrientationBank(config, device)(images, masks)

@@ -1,0 +1,121 @@
+"""The orientation kernel against its NumPy float64 reference, and its accuracy on lines."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hairocl.config import OrientationConfig
+from hairocl.orientation import OrientationBank, make_bank, orientation_maps
+from reference_orientation import bank_response, orientation_reference
+
+# float32 accumulation over up to ~2,000 taps against float64: responses agree to ~1e-5
+# relative. Angles can only differ where two response peaks nearly tie, so the test asks
+# for agreement on all but a small share of pixels, and tight agreement on that share.
+ANGLE_TOL_DEG = 0.05
+VAR_RTOL = 1e-3
+MAX_DISAGREE = 0.01   # share of pixels allowed a near-tie flip (measured: well under)
+LINE_MEDIAN_DEG = 1.0  # issue 3
+LINE_P95_DEG = 3.0
+
+
+def _angle_diff(a, b):
+    d = np.abs(a - b) % np.pi
+    return np.degrees(np.minimum(d, np.pi - d))
+
+
+@pytest.mark.parametrize("angles,h,w,dtype", [(8, 45, 67, np.uint8), (17, 31, 29, np.float32),
+                                              (64, 23, 40, np.uint8)])
+def test_kernel_matches_reference(runtime, angles, h, w, dtype):
+    rng = np.random.default_rng(angles * 1000 + h)
+    cfg = OrientationConfig(angles=angles, wavelengths=[2.0, 3.0], max_confidence=50.0)
+    n = 2
+    base = rng.random((n, h, w))
+    # smooth random texture with a direction, plus noise: a realistic, non-degenerate curve
+    yy, xx = np.mgrid[0:h, 0:w]
+    base += np.sin(0.9 * (np.cos(0.7) * xx + np.sin(0.7) * yy))[None]
+    imgs = (base / base.max() * 255).astype(np.uint8) if dtype == np.uint8 \
+        else (base / base.max()).astype(np.float32)
+    mask = (rng.random((n, h, w)) < 0.8).astype(np.uint8) * 2
+    got = OrientationBank(cfg, runtime)(imgs, mask)
+    bank = OrientationBank(cfg, runtime).banks
+    for i in range(n):
+        src = imgs[i].astype(np.float64) / (255.0 if dtype == np.uint8 else 1.0)
+        th, var, conf = orientation_reference(src, bank, angles, cfg.max_confidence, mask[i])
+        dth = _angle_diff(got.theta[i], th)
+        bad = (dth > ANGLE_TOL_DEG) | (np.abs(got.variance[i] - var) > VAR_RTOL * var + 1e-6)
+        assert bad.mean() <= MAX_DISAGREE, (bad.mean(), dth.max())
+        ok = ~bad
+        assert np.allclose(got.confidence[i][ok], conf[ok], rtol=2e-3, atol=1e-5)
+        assert np.all(got.confidence[i][mask[i] != 2] == 0)
+        assert np.all(np.isfinite(got.theta[i])) and np.all((got.theta[i] >= 0) & (got.theta[i] < np.pi))
+
+
+def test_steered_kernels_are_the_rotated_dog():
+    """The harmonic truncation is within 1% (L2) of the exactly rotated kernel."""
+    b = make_bank(4.0, 2.0, 3.0, 5)
+    K = b.kernels(8)
+    d = np.arange(-b.radius, b.radius + 1)
+    dx, dy = np.meshgrid(d, d)
+    for k in range(8):
+        th = k * np.pi / 8
+        s = dx * np.cos(th) + dy * np.sin(th)
+        t = -dx * np.sin(th) + dy * np.cos(th)
+        exact = t / 16 * np.exp(-t ** 2 / 32 - s ** 2 / 128) * (np.hypot(dx, dy) <= b.radius)
+        assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
+
+
+def _line_image(theta: float, size: int, period: float, rng) -> np.ndarray:
+    yy, xx = np.mgrid[0:size, 0:size].astype(float)
+    c = size / 2
+    t = -(xx - c) * np.sin(theta) + (yy - c) * np.cos(theta)   # across the lines
+    img = 0.5 + 0.4 * np.cos(2 * np.pi * t / period)
+    return img + rng.normal(0, 0.05, img.shape)
+
+
+def line_angle_errors(device, period: float = 6.0, seed: int = 7):
+    """Angle errors (deg) [180, pixels] and confidences on noisy gratings at 0..179 deg."""
+    rng = np.random.default_rng(seed)
+    degs = np.arange(180)
+    imgs = np.stack([_line_image(np.radians(a), 48, period, rng) for a in degs]).astype(np.float32)
+    maps = orientation_maps(imgs, config=OrientationConfig(), device=device)
+    c = slice(16, 32)
+    est = maps.theta[:, c, c].reshape(180, -1)
+    conf = maps.confidence[:, c, c].reshape(180, -1)
+    return _angle_diff(est, np.radians(degs)[:, None]), conf
+
+
+def test_line_angles_every_degree(runtime):
+    """Median <= 1 deg, p95 <= 3 deg over the confident half of each image's pixels.
+
+    A first-derivative (odd) filter has no response on a line's crest, so those pixels
+    carry no direction and get low confidence; the measure, like the capture measure of
+    issue 3, is taken where the confidence is in the top half.
+    """
+    err, conf = line_angle_errors(runtime)
+    top = conf >= np.median(conf, axis=1, keepdims=True)
+    assert np.median(err[top]) <= LINE_MEDIAN_DEG, np.median(err[top])
+    assert np.percentile(err[top], 95) <= LINE_P95_DEG, np.percentile(err[top], 95)
+    assert np.median(err) <= LINE_MEDIAN_DEG  # and over all pixels, the median holds too
+
+
+def test_flat_image_gives_zero_confidence_and_a_warning(runtime):
+    imgs = np.full((1, 20, 24), 0.3, np.float32)
+    maps = orientation_maps(imgs, device=runtime)
+    assert np.all(maps.confidence == 0) and np.all(np.isfinite(maps.variance))
+    with pytest.warns(UserWarning, match="no hair pixels"):
+        orientation_maps(imgs, masks=np.zeros((1, 20, 24), np.uint8), device=runtime)
+
+
+def test_mask_of_another_size_is_refused(runtime):
+    with pytest.raises(ValueError, match="masks have shape"):
+        orientation_maps(np.zeros((1, 20, 24)), masks=np.zeros((1, 20, 23)), device=runtime)
+
+
+def test_response_reference_is_exact_on_a_delta():
+    """A unit impulse returns the (flipped) kernel itself: the reference's own sanity."""
+    b = make_bank(2.0, 2.0, 3.0, 5)
+    img = np.zeros((2 * b.radius + 1,) * 2)
+    img[b.radius, b.radius] = 1.0
+    F = bank_response(img, b, 4)
+    assert np.allclose(F, np.abs(b.kernels(4)[:, ::-1, ::-1]))
