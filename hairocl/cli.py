@@ -115,5 +115,27 @@ def sheet(capture: Path, out: Path, frame: int, labels: bool, columns: int) -> N
         _fail(str(exc))
 
 
+@main.command()
+@click.argument("capture", type=click.Path(path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--config", "config_path", type=click.Path(path_type=Path), help="TOML parameters.")
+@click.option("--set", "overrides", multiple=True, help="section.key=value, repeatable.")
+@click.option("--device", help="OpenCL device: index or name substring (see hairocl devices).")
+def maps(capture: Path, out: Path, config_path, overrides, device) -> None:
+    """Write labels and orientation maps (EXR: theta, variance, confidence) for CAPTURE."""
+    import time
+    from .capture import load_capture
+    from .config import Config, ConfigError
+    from .maps import write_maps
+    try:
+        cfg = Config.load(config_path).with_overrides(list(overrides))
+        cap = load_capture(capture)
+    except (CaptureError, ConfigError) as exc:
+        _fail(str(exc))
+    t0 = time.perf_counter()
+    write_maps(cap, out, cfg, device)
+    click.echo(f"maps written to {out}/maps and {out}/masks in {time.perf_counter() - t0:.1f} s")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

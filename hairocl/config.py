@@ -35,14 +35,15 @@ class SegmentConfig:
     """HSV chroma keying (paper §4): background key, then skin key, dark pixels are hair."""
 
     background_hue: float = _p(120.0, "deg", "green screen hue (OpenCV hue x2)")
-    background_hue_tol: float = _p(30.0, "deg", "hue distance still keyed as background")
+    background_hue_tol: float = _p(25.0, "deg", "hue distance still keyed as background")
     background_min_saturation: float = _p(0.25, "1", "background must be at least this saturated")
     background_min_value: float = _p(0.15, "1", "pixels darker than this are never background")
-    skin_hue: float = _p(20.0, "deg", "skin hue")
-    skin_hue_tol: float = _p(14.0, "deg", "hue distance still keyed as skin")
-    skin_min_saturation: float = _p(0.2, "1", "skin saturation range, low end")
-    skin_max_saturation: float = _p(0.75, "1", "skin saturation range, high end")
-    skin_min_value: float = _p(0.35, "1", "skin is at least this bright")
+    skin_hue: float = _p(18.0, "deg", "skin hue")
+    skin_hue_tol: float = _p(15.0, "deg", "hue distance still keyed as skin")
+    skin_min_saturation: float = _p(0.15, "1", "skin saturation range, low end")
+    skin_max_saturation: float = _p(0.52, "1", "skin saturation range, high end: brown hair "
+                                                            "of the same hue is more saturated")
+    skin_min_value: float = _p(0.28, "1", "skin is at least this bright")
     dark_value: float = _p(0.12, "1", "very dark pixels count as foreground hair (paper §4)")
 
 

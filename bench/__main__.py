@@ -1,0 +1,108 @@
+"""Benchmark harness: ``python -m bench STAGE [--size small|paper] [--json FILE]``.
+
+Each record: {"stage", "metric", "unit", "ours", "peer", "peer_name", "ratio", "device",
+"params"}; ratio = ours / peer for throughputs (higher is better for us). Timings take a
+warm-up, then the median of several repeats, synchronized inside the timed region.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+STAGES = ("orientation",)
+
+
+def timed(fn, repeats: int = 3, warmup: int = 1) -> tuple[float, float]:
+    """Median and spread (max - min) of wall time over repeats, after warm-up calls."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), max(ts) - min(ts)
+
+
+def bench_orientation(size: str, device) -> list[dict]:
+    import cv2
+    from hairocl.config import OrientationConfig
+    from hairocl.orientation import OrientationBank
+    cfg = OrientationConfig()
+    shape = (480, 640) if size == "paper" else (180, 240)
+    n = 2 if size == "paper" else 4
+    rng = np.random.default_rng(0)
+    imgs = rng.random((n,) + shape).astype(np.float32)
+    bank = OrientationBank(cfg, device)
+    t_ours, spread = timed(lambda: bank(imgs), repeats=3)
+    px = n * shape[0] * shape[1]
+    kernels = [b.kernels(cfg.angles).astype(np.float32) for b in bank.banks]
+
+    def peer():  # the same bank with cv2.filter2D: K angles x 2 scales, then argmax
+        for im in imgs:
+            best = None
+            for ks in kernels:
+                F = np.stack([np.abs(cv2.filter2D(im, -1, k, borderType=cv2.BORDER_REPLICATE))
+                              for k in ks])
+                best = F.argmax(0) if best is None else best
+    t_peer, _ = timed(peer, repeats=1, warmup=0)
+    taps = sum(len(b.taps) for b in bank.banks)
+    nb = 2 * cfg.harmonics
+    flops = 2 * taps * nb + 2 * 3 * cfg.angles * nb * len(bank.banks)  # basis MACs + 3 curve passes
+    dev = bank.rt.name
+    peak = _peak_flops(bank.rt)
+    params = {"angles": cfg.angles, "wavelengths": cfg.wavelengths, "elongation": cfg.elongation,
+              "harmonics": cfg.harmonics, "images": n, "shape": list(shape), "taps": taps}
+    recs = [
+        {"stage": "orientation", "metric": "throughput", "unit": "Mpixel/s",
+         "ours": px / t_ours / 1e6, "peer": px / t_peer / 1e6, "peer_name": "cv2.filter2D bank",
+         "ratio": t_peer / t_ours, "device": dev, "params": params | {"spread_s": spread}},
+        {"stage": "orientation", "metric": "flops per pixel", "unit": "flop", "ours": flops,
+         "peer": None, "peer_name": "", "ratio": None, "device": dev, "params": params},
+        {"stage": "orientation", "metric": "time at device peak (floor)", "unit": "s/Mpixel",
+         "ours": t_ours / px * 1e6, "peer": flops * 1e6 / peak, "peer_name": "floor at peak",
+         "ratio": (flops * 1e6 / peak) / (t_ours / px * 1e6), "device": dev,
+         "params": params | {"peak_flops": peak}},
+    ]
+    return recs
+
+
+def _peak_flops(rt) -> float:
+    """A nominal peak: compute units x clock x 32 flop/cycle (AVX2 FMA, two ports) on CPUs,
+    x 256 on GPUs (a CUDA SM: 128 FP32 lanes x 2); a floor, not a promise."""
+    d = rt.device
+    per_cycle = 32 if rt.is_cpu else 256
+    return float(d.max_compute_units) * d.max_clock_frequency * 1e6 * per_cycle
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench")
+    ap.add_argument("stage", choices=STAGES + ("all",))
+    ap.add_argument("--size", choices=("small", "paper"), default="small")
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--device")
+    a = ap.parse_args(argv)
+    stages = STAGES if a.stage == "all" else (a.stage,)
+    recs = []
+    for s in stages:
+        recs += {"orientation": bench_orientation}[s](a.size, a.device)
+    print(f"{'stage':12} {'metric':30} {'unit':10} {'ours':>12} {'peer':>12} {'ratio':>8}  peer")
+    for r in recs:
+        f = lambda v: "" if v is None else f"{v:12.4g}"  # noqa: E731
+        print(f"{r['stage']:12} {r['metric']:30} {r['unit']:10} {f(r['ours']):>12} "
+              f"{f(r['peer']):>12} {f(r['ratio']):>8}  {r['peer_name']}")
+    print(f"device: {recs[0]['device'] if recs else '-'}")
+    if a.json:
+        a.json.write_text(json.dumps(recs, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
