@@ -20,7 +20,9 @@ demo: venv
 	$(BIN)/hairocl synth $(DEMO)/capture --preset small
 	$(BIN)/hairocl info $(DEMO)/capture
 	$(BIN)/hairocl sheet $(DEMO)/capture $(DEMO)/preview.png --labels --columns 3
-	@echo "demo results: $(DEMO)/capture (capture), $(DEMO)/preview.png (views and masks)"
+	$(BIN)/hairocl maps $(DEMO)/capture $(DEMO)/result
+	@echo "demo results: $(DEMO)/capture (synthetic capture), $(DEMO)/preview.png (views and masks),"
+	@echo "  $(DEMO)/result/maps and masks, $(DEMO)/result/previews/orientation_frame0.png (orientation)"
 
 test: venv
 	$(BIN)/python -m pytest -q -ra

@@ -14,6 +14,7 @@ from .capture import Capture
 from .config import Config
 from .io import write_exr, write_png
 from .orientation import OrientationBank
+from .preview import orientation_picture, orientation_sheet
 from .segment import capture_segment_config, key_image
 
 
@@ -28,6 +29,7 @@ def write_maps(capture: Capture, out: str | Path, config: Config | None = None,
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=capture.n_cameras * capture.n_frames, desc="maps", unit="img")
+    pictures: list = []
     for k in range(capture.n_frames):
         imgs = [capture.image(j, k) for j in range(capture.n_cameras)]
         labels = []
@@ -41,6 +43,9 @@ def write_maps(capture: Capture, out: str | Path, config: Config | None = None,
                         else [imgs[j] for j in g], np.stack([labels[j] for j in g]))
             for i, j in enumerate(g):
                 name, frame = capture.cameras[j].name, capture.frames[k]
+                if k == 0:
+                    pictures.append((orientation_picture(maps.theta[i], maps.confidence[i]),
+                                     f"{name} orientation"))
                 write_exr(out / "maps" / name / f"{frame:06d}.exr",
                           {"theta": maps.theta[i], "variance": maps.variance[i],
                            "confidence": maps.confidence[i]})
@@ -49,4 +54,6 @@ def write_maps(capture: Capture, out: str | Path, config: Config | None = None,
                     bar.update()
     if bar:
         bar.close()
+    orientation_sheet([p for p, _ in pictures], [n for _, n in pictures],
+                      out / "previews" / "orientation_frame0.png", columns=3)
     return out

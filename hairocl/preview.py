@@ -45,3 +45,18 @@ def contact_sheet(capture: Capture, out: str | Path, frame: int = 0, columns: in
         names.append(f"{cam.name}  frame {capture.frames[frame]}")
     sheet = _tile(imgs, names, min(columns, len(imgs)), tile_width * (2 if labels else 1))
     return write_png(out, sheet)
+
+
+def orientation_picture(theta: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    """RGB float [H, W, 3]: hue = strand angle (doubled, so 0 and pi match), value = confidence."""
+    import cv2
+    c = confidence / max(float(np.percentile(confidence[confidence > 0], 95))
+                         if np.any(confidence > 0) else 1.0, 1e-12)
+    hsv = np.stack([np.degrees(theta) * 2.0, np.ones_like(theta), np.clip(c, 0, 1)], axis=-1)
+    return cv2.cvtColor(hsv.astype(np.float32), cv2.COLOR_HSV2RGB)
+
+
+def orientation_sheet(images: list[np.ndarray], names: list[str], out: str | Path,
+                      columns: int = 4, tile_width: int = 320) -> Path:
+    """A grid of orientation pictures (one per view)."""
+    return write_png(out, _tile(images, names, min(columns, len(images)), tile_width))
