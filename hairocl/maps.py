@@ -39,8 +39,7 @@ def write_maps(capture: Capture, out: str | Path, config: Config | None = None,
         shapes = {im.shape[:2] for im in imgs}
         groups = [list(range(len(imgs)))] if len(shapes) == 1 else [[j] for j in range(len(imgs))]
         for g in groups:
-            maps = bank(np.stack([imgs[j] for j in g]) if imgs[g[0]].ndim == 3 and len(g) > 1
-                        else [imgs[j] for j in g], np.stack([labels[j] for j in g]))
+            maps = bank([imgs[j] for j in g], np.stack([labels[j] for j in g]))
             for i, j in enumerate(g):
                 name, frame = capture.cameras[j].name, capture.frames[k]
                 if k == 0:

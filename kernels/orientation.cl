@@ -18,6 +18,15 @@
 #define NH (NB / 2)
 #define SPAN (TILE + 2 * RADIUS)
 
+/* F(theta_i) = |sum_m cos(m theta_i) S_m - sin(m theta_i) C_m| */
+inline float response(const float *acc, __constant const float *trig, const int i)
+{
+    float r = 0.0f;
+    for (int h = 0; h < NH; ++h)
+        r += trig[(i * NH + h) * 2] * acc[2 * h] - trig[(i * NH + h) * 2 + 1] * acc[2 * h + 1];
+    return fabs(r);
+}
+
 __kernel __attribute__((reqd_work_group_size(TILE, TILE, 1)))
 void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
                       __global const uchar *mask,     /* [N, H, W] labels, or 1 byte */
@@ -56,10 +65,7 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
     float fhi = -1.0f, flo = INFINITY;
     int imax = 0;
     for (int i = 0; i < NANGLES; ++i) {
-        float r = 0.0f;
-        for (int h = 0; h < NH; ++h)
-            r += trig[(i * NH + h) * 2] * acc[2 * h] - trig[(i * NH + h) * 2 + 1] * acc[2 * h + 1];
-        r = fabs(r);
+        const float r = response(acc, trig, i);
         if (r > fhi) { fhi = r; imax = i; }
         flo = fmin(flo, r);
     }
@@ -67,10 +73,7 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
     float fn[2];
     for (int s = 0; s < 2; ++s) {
         const int i = (imax + (s == 0 ? NANGLES - 1 : 1)) % NANGLES;
-        float r = 0.0f;
-        for (int h = 0; h < NH; ++h)
-            r += trig[(i * NH + h) * 2] * acc[2 * h] - trig[(i * NH + h) * 2 + 1] * acc[2 * h + 1];
-        fn[s] = fabs(r);
+        fn[s] = response(acc, trig, i);
     }
     const float step = HAIROCL_PI / (float)NANGLES;
     const float denom = fn[0] - 2.0f * fhi + fn[1];
@@ -81,10 +84,7 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
     /* pass 2: floor-removed variance about theta* */
     float num = 0.0f, den = 0.0f;
     for (int i = 0; i < NANGLES; ++i) {
-        float r = 0.0f;
-        for (int h = 0; h < NH; ++h)
-            r += trig[(i * NH + h) * 2] * acc[2 * h] - trig[(i * NH + h) * 2 + 1] * acc[2 * h + 1];
-        const float f = fabs(r) - flo;
+        const float f = response(acc, trig, i) - flo;
         float dd = fabs((float)i * step - th);
         dd = fmin(dd, HAIROCL_PI - dd);
         num += dd * dd * f;
