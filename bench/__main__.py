@@ -45,13 +45,19 @@ def bench_orientation(size: str, device) -> list[dict]:
     px = n * shape[0] * shape[1]
     kernels = [b.kernels(cfg.angles).astype(np.float32) for b in bank.banks]
 
-    def peer():  # the same bank with cv2.filter2D: K angles x 2 scales, then argmax
+    def peer():  # the same bank with cv2.filter2D: K angles x 2 scales, argmax, better scale
         for im in imgs:
-            best = None
+            best_peak = best_arg = None
             for ks in kernels:
                 F = np.stack([np.abs(cv2.filter2D(im, -1, k, borderType=cv2.BORDER_REPLICATE))
                               for k in ks])
-                best = F.argmax(0) if best is None else best
+                arg, peak = F.argmax(0), F.max(0) - F.min(0)
+                if best_peak is None:
+                    best_peak, best_arg = peak, arg
+                else:
+                    win = peak > best_peak
+                    best_arg = np.where(win, arg, best_arg)
+                    best_peak = np.where(win, peak, best_peak)
     t_peer, _ = timed(peer, repeats=1, warmup=0)
     taps = sum(len(b.taps) for b in bank.banks)
     nb = 2 * cfg.harmonics

@@ -111,31 +111,45 @@ def _jpeg_size(data: bytes, path: Path) -> tuple[int, int]:
     raise CaptureError(path, "JPEG has no frame header (truncated?)")
 
 
+def _head_tail(path: Path, head: int = 1 << 16, tail: int = 32) -> tuple[bytes, bytes, int]:
+    """The first and last bytes of a file and its size, without reading it all."""
+    with open(path, "rb") as fh:
+        fh.seek(0, os.SEEK_END)
+        size = fh.tell()
+        fh.seek(0)
+        h = fh.read(head)
+        fh.seek(max(0, size - tail))
+        return h, fh.read(tail), size
+
+
 def check_image_file(path: str | Path) -> tuple[int, int]:
     """Size (width, height) of an image from its header, refusing truncated files."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise CaptureError(path, f"unreadable ({exc.strerror})") from None
-    if not data:
-        raise CaptureError(path, "empty file")
     suffix = path.suffix.lower()
-    if suffix == ".png":
-        if len(data) < 24:
-            raise CaptureError(path, "truncated PNG")
-        size = _png_size(data[:24], path)
-        if b"IEND" not in data[-16:]:
-            raise CaptureError(path, "truncated PNG (no IEND chunk at the end)")
-        return size
-    if suffix in (".jpg", ".jpeg"):
-        size = _jpeg_size(data, path)
-        if b"\xff\xd9" not in data[-32:]:
-            raise CaptureError(path, "truncated JPEG (no end-of-image marker)")
-        return size
     if suffix == ".exr":
         img = read_image(path)
         return img.shape[1], img.shape[0]
+    try:
+        head, tail, size = _head_tail(path)
+    except OSError as exc:
+        raise CaptureError(path, f"unreadable ({exc.strerror})") from None
+    if size == 0:
+        raise CaptureError(path, "empty file")
+    if suffix == ".png":
+        if size < 24:
+            raise CaptureError(path, "truncated PNG")
+        dims = _png_size(head[:24], path)
+        if b"IEND" not in tail[-16:]:
+            raise CaptureError(path, "truncated PNG (no IEND chunk at the end)")
+        return dims
+    if suffix in (".jpg", ".jpeg"):
+        try:
+            dims = _jpeg_size(head, path)
+        except CaptureError:  # the frame header can sit past large metadata: read it all
+            dims = _jpeg_size(path.read_bytes(), path)
+        if b"\xff\xd9" not in tail:
+            raise CaptureError(path, "truncated JPEG (no end-of-image marker)")
+        return dims
     raise CaptureError(path, f"unsupported image type '{suffix}'")
 
 
