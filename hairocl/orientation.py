@@ -20,7 +20,7 @@ from .config import OrientationConfig
 from .device import Runtime, get_runtime
 from .io import to_gray_float
 
-TILE = 16
+LX, LY, PX = 8, 8, 8  # work-group 8 x 8 work-items, 8 pixels each along x (one float8)
 QUADRATURE = 2048  # angular samples for the harmonic coefficients a_m(r)
 
 
@@ -119,13 +119,17 @@ class OrientationBank:
         for i, b in enumerate(self.banks):
             m = b.orders
             trig = np.stack([np.cos(np.outer(th, m)), np.sin(np.outer(th, m))], axis=-1)
-            defines = {"RADIUS": b.radius, "NTAPS": len(b.taps), "NB": 2 * b.harmonics,
-                       "NANGLES": self.config.angles, "TILE": TILE,
+            nb = 2 * b.harmonics
+            half = (b.taps[:, 1] > 0) | ((b.taps[:, 1] == 0) & (b.taps[:, 0] > 0))
+            w = np.ascontiguousarray(b.weights[half], dtype=np.float32)
+            taps = np.ascontiguousarray(b.taps[half])
+            defines = {"RADIUS": b.radius, "NTAPS": len(taps), "NB": nb,
+                       "NANGLES": self.config.angles, "LX": LX, "LY": LY, "PX": PX,
                        "MAX_CONF": float(self.config.max_confidence),
                        "MIN_RESPONSE": float(self.config.min_response), "COMBINE": int(i > 0)}
             k = self.rt.kernel("orientation", "orientation_bank", defines)
-            out.append((k, self.rt.to_device(b.taps, "taps"),
-                        self.rt.to_device(b.weights.astype(np.float32), "basis weights"),
+            out.append((k, self.rt.to_device(taps, "taps"),
+                        self.rt.to_device(w, "basis weights"),
                         self.rt.to_device(trig.astype(np.float32), "angle table")))
         return out
 
@@ -157,9 +161,9 @@ class OrientationBank:
         d_mask = rt.to_device(masks if masks is not None else np.zeros(1, np.uint8), "masks")
         nbytes = n * H * W * 4
         d_th, d_var, d_conf = (rt.empty(nbytes, "orientation maps") for _ in range(3))
-        gsize = (-(-W // TILE) * TILE, -(-H // TILE) * TILE, n)
+        gsize = (-(-W // (LX * PX)) * LX, -(-H // LY) * LY, n)
         for k, taps, weights, trig in self._device_banks:
-            k(rt.queue, gsize, (TILE, TILE, 1), d_img, d_mask, np.int32(masks is not None),
+            k(rt.queue, gsize, (LX, LY, 1), d_img, d_mask, np.int32(masks is not None),
               taps, weights, trig, np.int32(W), np.int32(H), d_th, d_var, d_conf)
         for dst, src in ((out.theta, d_th), (out.variance, d_var), (out.confidence, d_conf)):
             host = np.empty((n, H, W), np.float32)
