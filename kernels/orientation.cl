@@ -19,86 +19,84 @@
 #define NH (NB / 2)
 #if PX == 4
 #define VEC float4
+#define VINT int4
 #define VLOAD vload4
 #define VSTORE vstore4
 #elif PX == 8
 #define VEC float8
+#define VINT int8
 #define VLOAD vload8
 #define VSTORE vstore8
 #elif PX == 16
 #define VEC float16
+#define VINT int16
 #define VLOAD vload16
 #define VSTORE vstore16
 #else
 #error "PX must be 4, 8 or 16"
 #endif
 
-/* lane p of a vector, p not a compile-time constant */
-inline float lane_of(const VEC v, const int p)
-{
-    float tmp[PX];
-    VSTORE(v, 0, tmp);
-    return tmp[p];
-}
-#define LANE(v, p) lane_of((v), (p))
 #define TW (LX * PX)               /* tile width in pixels: PX pixels per work-item */
 #define SPANX (TW + 2 * RADIUS)
 #define SPANY (LY + 2 * RADIUS)
 
-/* F(theta_i) = |sum_m cos(m theta_i) S_m - sin(m theta_i) C_m| */
-inline float response(const float *acc, __constant const float *trig, const int i)
+/* The response curves of PX pixels at once, F_i = |sum_m cos(m theta_i) S_m -
+ * sin(m theta_i) C_m|, and their analysis: theta* (argmax and parabola), the
+ * floor-removed variance and the confidence, each a vector of PX lanes. */
+inline VEC curve_at(const VEC *acc, __constant const float *trig, const int i)
 {
-    float r = 0.0f;
+    VEC r = (VEC)(0.0f);
     for (int h = 0; h < NH; ++h)
         r += trig[(i * NH + h) * 2] * acc[2 * h] - trig[(i * NH + h) * 2 + 1] * acc[2 * h + 1];
     return fabs(r);
 }
 
-/* The response curve's analysis for one pixel, written to the maps at index p. */
-inline void finish_pixel(const float *acc, __constant const float *trig, const size_t p,
-                         const int use_mask, __global const uchar *mask,
-                         __global float *theta, __global float *variance,
-                         __global float *confidence)
+inline void analyse(const VEC *acc, __constant const float *trig,
+                    VEC *theta_out, VEC *var_out, VEC *conf_out)
 {
-    /* the response curve, its peak and floor */
-    float F[NANGLES];
-    float fhi = -1.0f, flo = INFINITY;
-    int imax = 0;
+    /* pass 1: peak, floor, and the peak's two neighbours, tracked as the curve goes by
+       (no per-angle storage: the curve is cheap to evaluate again) */
+    VEC prev = curve_at(acc, trig, NANGLES - 1), first = (VEC)(0.0f);
+    VEC fhi = (VEC)(-1.0f), flo = (VEC)(INFINITY), imax = (VEC)(0.0f);
+    VEC fm = (VEC)(0.0f), fp = (VEC)(0.0f);
+    VINT pending = (VINT)(0);
     for (int i = 0; i < NANGLES; ++i) {
-        const float r = response(acc, trig, i);
-        F[i] = r;
-        if (r > fhi) { fhi = r; imax = i; }
+        const VEC r = curve_at(acc, trig, i);
+        if (i == 0) first = r;
+        fp = select(fp, r, pending);
+        const VINT up = isgreater(r, fhi);
+        pending = up;
+        fm = select(fm, prev, up);
+        imax = select(imax, (VEC)((float)i), up);
+        fhi = fmax(fhi, r);
         flo = fmin(flo, r);
+        prev = r;
     }
-    /* the parabola through the peak and its neighbours */
-    const float fm = F[(imax + NANGLES - 1) % NANGLES];
-    const float fp = F[(imax + 1) % NANGLES];
+    fp = select(fp, first, pending);  /* a peak at the last angle wraps to the first */
     const float step = HAIROCL_PI / (float)NANGLES;
-    const float denom = fm - 2.0f * fhi + fp;
-    float delta = denom < 0.0f ? 0.5f * (fm - fp) / denom : 0.0f;
+    const VEC denom = fm - 2.0f * fhi + fp;
+    VEC delta = select((VEC)(0.0f), 0.5f * (fm - fp) / denom, isless(denom, (VEC)(0.0f)));
     delta = clamp(delta, -0.5f, 0.5f);
-    const float th = wrap_pi(((float)imax + delta) * step);
+    VEC th = (imax + delta) * step;
+    th = select(th, th + HAIROCL_PI, isless(th, (VEC)(0.0f)));
+    th = select(th, th - HAIROCL_PI, isgreaterequal(th, (VEC)(HAIROCL_PI)));
 
-    /* floor-removed variance about theta* */
-    float num = 0.0f, den = 0.0f;
+    VEC num = (VEC)(0.0f), den = (VEC)(0.0f);
     for (int i = 0; i < NANGLES; ++i) {
-        const float f = F[i] - flo;
-        float dd = fabs((float)i * step - th);
+        const VEC f = curve_at(acc, trig, i) - flo;
+        VEC dd = fabs((float)i * step - th);
         dd = fmin(dd, HAIROCL_PI - dd);
         num += dd * dd * f;
         den += f;
     }
+    const VEC textured = select((VEC)(0.0f), (VEC)(1.0f),
+                                isgreater(fhi - flo, (VEC)((float)MIN_RESPONSE)));
     const float flat_var = HAIROCL_PI * HAIROCL_PI / 12.0f;  /* uniform on [-pi/2, pi/2) */
-    const int textured = (fhi - flo) > (float)MIN_RESPONSE;
-    const float var = textured ? fmax(num / den, 1e-12f) : flat_var;
-    float conf = textured ? fmin(1.0f / var, (float)MAX_CONF) : 0.0f;
-    if (use_mask && mask[p] != 2) conf = 0.0f;
-#if COMBINE
-    if (!(conf > confidence[p])) return;
-#endif
-    theta[p] = th;
-    variance[p] = var;
-    confidence[p] = conf;
+    const VEC var = select((VEC)(flat_var), fmax(num / den, (VEC)(1e-12f)),
+                           isgreater(textured, (VEC)(0.5f)));
+    *conf_out = textured * fmin(1.0f / var, (VEC)((float)MAX_CONF));
+    *theta_out = th;
+    *var_out = var;
 }
 
 __kernel __attribute__((reqd_work_group_size(LX, LY, 1)))
@@ -139,11 +137,21 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
         for (int b = 0; b < NB; ++b) acc[b] = fma((VEC)(w[b]), v, acc[b]);
     }
 
+    VEC th, var, conf;
+    analyse(acc, trig, &th, &var, &conf);
+    float ths[PX], vars[PX], confs[PX];
+    VSTORE(th, 0, ths);
+    VSTORE(var, 0, vars);
+    VSTORE(conf, 0, confs);
     for (int p = 0; p < PX; ++p) {
         if (xb + p >= W) break;
-        float a[NB];
-        for (int b = 0; b < NB; ++b) a[b] = LANE(acc[b], p);
-        finish_pixel(a, trig, (size_t)n * W * H + (size_t)y * W + xb + p, use_mask, mask,
-                     theta, variance, confidence);
+        const size_t q = (size_t)n * W * H + (size_t)y * W + xb + p;
+        const float c = (use_mask && mask[q] != 2) ? 0.0f : confs[p];
+#if COMBINE
+        if (!(c > confidence[q])) continue;
+#endif
+        theta[q] = ths[p];
+        variance[q] = vars[p];
+        confidence[q] = c;
     }
 }
