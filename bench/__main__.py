@@ -61,7 +61,10 @@ def bench_orientation(size: str, device) -> list[dict]:
     t_peer, _ = timed(peer, repeats=1, warmup=0)
     taps = sum(len(b.taps) for b in bank.banks)
     nb = 2 * cfg.harmonics
-    flops = 2 * taps * nb + 2 * 3 * cfg.angles * nb * len(bank.banks)  # basis MACs + 3 curve passes
+    # per pixel and scale: half the taps (mirror pairs) x (1 subtraction + NB FMAs), then
+    # the curve twice (argmax, variance) at NB FMAs per angle plus ~8 flops of analysis
+    flops = sum(len(b.taps) // 2 * (1 + 2 * nb) for b in bank.banks) \
+        + len(bank.banks) * cfg.angles * (2 * 2 * nb + 8)
     dev = bank.rt.name
     peak = _peak_flops(bank.rt)
     params = {"angles": cfg.angles, "wavelengths": cfg.wavelengths, "elongation": cfg.elongation,

@@ -20,7 +20,8 @@ from .config import OrientationConfig
 from .device import Runtime, get_runtime
 from .io import to_gray_float
 
-LX, LY, PX = 8, 8, 8  # work-group 8 x 8 work-items, 8 pixels each along x (one float8)
+# work-group LX x LY work-items, each PX pixels along x (one float16) on RY rows
+LX, LY, PX, RY = 8, 8, 16, 1  # measured best on PoCL (2-core AVX-512 CPU); GPUs untuned
 QUADRATURE = 2048  # angular samples for the harmonic coefficients a_m(r)
 
 
@@ -124,7 +125,7 @@ class OrientationBank:
             w = np.ascontiguousarray(b.weights[half], dtype=np.float32)
             taps = np.ascontiguousarray(b.taps[half])
             defines = {"RADIUS": b.radius, "NTAPS": len(taps), "NB": nb,
-                       "NANGLES": self.config.angles, "LX": LX, "LY": LY, "PX": PX,
+                       "NANGLES": self.config.angles, "LX": LX, "LY": LY, "PX": PX, "RY": RY,
                        "MAX_CONF": float(self.config.max_confidence),
                        "MIN_RESPONSE": float(self.config.min_response), "COMBINE": int(i > 0)}
             k = self.rt.kernel("orientation", "orientation_bank", defines)
@@ -161,7 +162,7 @@ class OrientationBank:
         d_mask = rt.to_device(masks if masks is not None else np.zeros(1, np.uint8), "masks")
         nbytes = n * H * W * 4
         d_th, d_var, d_conf = (rt.empty(nbytes, "orientation maps") for _ in range(3))
-        gsize = (-(-W // (LX * PX)) * LX, -(-H // LY) * LY, n)
+        gsize = (-(-W // (LX * PX)) * LX, -(-H // (LY * RY)) * LY, n)
         for k, taps, weights, trig in self._device_banks:
             k(rt.queue, gsize, (LX, LY, 1), d_img, d_mask, np.int32(masks is not None),
               taps, weights, trig, np.int32(W), np.int32(H), d_th, d_var, d_conf)

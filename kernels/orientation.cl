@@ -11,9 +11,9 @@
  * launched with COMBINE keeps, per pixel, the scale whose confidence is higher.
  */
 #if !defined(RADIUS) || !defined(NTAPS) || !defined(NB) || !defined(NANGLES) || \
-    !defined(LX) || !defined(LY) || !defined(PX) || !defined(MAX_CONF) || \
+    !defined(LX) || !defined(LY) || !defined(PX) || !defined(RY) || !defined(MAX_CONF) || \
     !defined(COMBINE) || !defined(MIN_RESPONSE)
-#error "orientation.cl needs -D RADIUS, NTAPS, NB, NANGLES, LX, LY, PX, MAX_CONF, MIN_RESPONSE, COMBINE"
+#error "orientation.cl needs -D RADIUS, NTAPS, NB, NANGLES, LX, LY, PX, RY, MAX_CONF, MIN_RESPONSE, COMBINE"
 #endif
 
 #define NH (NB / 2)
@@ -38,7 +38,8 @@
 
 #define TW (LX * PX)               /* tile width in pixels: PX pixels per work-item */
 #define SPANX (TW + 2 * RADIUS)
-#define SPANY (LY + 2 * RADIUS)
+#define TH (LY * RY)               /* tile height in pixels: RY rows per work-item */
+#define SPANY (TH + 2 * RADIUS)
 
 /* The response curves of PX pixels at once, F_i = |sum_m cos(m theta_i) S_m -
  * sin(m theta_i) C_m|, and their analysis: theta* (argmax and parabola), the
@@ -112,7 +113,7 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
 {
     __local float tile[SPANX * SPANY];
     const int lx = get_local_id(0), ly = get_local_id(1);
-    const int gx = get_group_id(0) * TW, gy = get_group_id(1) * LY;
+    const int gx = get_group_id(0) * TW, gy = get_group_id(1) * TH;
     const int n = get_global_id(2);
     __global const float *img = images + (size_t)n * W * H;
     for (int j = ly; j < SPANY; j += LY)
@@ -120,38 +121,48 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
             tile[j * SPANX + i] = fetch_clamped(img, W, H, gx - RADIUS + i, gy - RADIUS + j);
     barrier(CLK_LOCAL_MEM_FENCE);
 
-    const int xb = gx + lx * PX, y = gy + ly;
-    if (xb >= W || y >= H) return;
+    const int xb = gx + lx * PX, yb = gy + ly * RY;
+    if (xb >= W || yb >= H) return;
 
-    VEC acc[NB];
-    for (int b = 0; b < NB; ++b) acc[b] = (VEC)(0.0f);
-    const int cx = lx * PX + RADIUS, cy = ly + RADIUS;
+    VEC acc[RY][NB];
+    for (int r = 0; r < RY; ++r)
+        for (int b = 0; b < NB; ++b) acc[r][b] = (VEC)(0.0f);
+    const int cx = lx * PX + RADIUS, cy = ly * RY + RADIUS;
     /* every basis function is odd (m odd): w(-d) = -w(d), so each tap d of the half
        plane stands for the pair and multiplies I(x + d) - I(x - d); PX pixels of a row
-       share each weight, one vector lane each */
+       share each weight, one vector lane each, and RY rows share each weight load */
     for (int t = 0; t < NTAPS; ++t) {
         const int2 d = taps[t];
-        const VEC v = VLOAD(0, tile + (cy + d.y) * SPANX + cx + d.x)
-                    - VLOAD(0, tile + (cy - d.y) * SPANX + cx - d.x);
+        VEC v[RY];
+        for (int r = 0; r < RY; ++r)
+            v[r] = VLOAD(0, tile + (cy + r + d.y) * SPANX + cx + d.x)
+                 - VLOAD(0, tile + (cy + r - d.y) * SPANX + cx - d.x);
         __global const float *w = weights + t * NB;
-        for (int b = 0; b < NB; ++b) acc[b] = fma((VEC)(w[b]), v, acc[b]);
+        for (int b = 0; b < NB; ++b) {
+            const VEC wb = (VEC)(w[b]);
+            for (int r = 0; r < RY; ++r) acc[r][b] = fma(wb, v[r], acc[r][b]);
+        }
     }
 
-    VEC th, var, conf;
-    analyse(acc, trig, &th, &var, &conf);
-    float ths[PX], vars[PX], confs[PX];
-    VSTORE(th, 0, ths);
-    VSTORE(var, 0, vars);
-    VSTORE(conf, 0, confs);
-    for (int p = 0; p < PX; ++p) {
-        if (xb + p >= W) break;
-        const size_t q = (size_t)n * W * H + (size_t)y * W + xb + p;
-        const float c = (use_mask && mask[q] != 2) ? 0.0f : confs[p];
+    for (int r = 0; r < RY; ++r) {
+        const int y = yb + r;
+        if (y >= H) break;
+        VEC th, var, conf;
+        analyse(acc[r], trig, &th, &var, &conf);
+        float ths[PX], vars[PX], confs[PX];
+        VSTORE(th, 0, ths);
+        VSTORE(var, 0, vars);
+        VSTORE(conf, 0, confs);
+        for (int p = 0; p < PX; ++p) {
+            if (xb + p >= W) break;
+            const size_t q = (size_t)n * W * H + (size_t)y * W + xb + p;
+            const float c = (use_mask && mask[q] != 2) ? 0.0f : confs[p];
 #if COMBINE
-        if (!(c > confidence[q])) continue;
+            if (!(c > confidence[q])) continue;
 #endif
-        theta[q] = ths[p];
-        variance[q] = vars[p];
-        confidence[q] = c;
+            theta[q] = ths[p];
+            variance[q] = vars[p];
+            confidence[q] = c;
+        }
     }
 }
