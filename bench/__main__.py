@@ -80,6 +80,49 @@ def bench_orientation(size: str, device) -> list[dict]:
          "ratio": (flops * 1e6 / peak) / (t_ours / px * 1e6), "device": dev,
          "params": params | {"peak_flops": peak}},
     ]
+    return recs + _orientation_accuracy(size, bank, dev, params)
+
+
+def _record(metric, unit, ours, target, dev, params, stage="orientation"):
+    return {"stage": stage, "metric": metric, "unit": unit, "ours": ours, "peer": target,
+            "peer_name": "target", "ratio": None, "device": dev, "params": params}
+
+
+def _orientation_accuracy(size, bank, dev, params) -> list[dict]:
+    """Line gratings, and a synthetic capture: angle error and segmentation IoU."""
+    import tempfile
+    import hairocl
+    from hairocl.accuracy import line_angle_errors, orientation_error, segmentation_iou
+    from hairocl.segment import key_image
+    err, conf = line_angle_errors(bank.rt, bank.config)
+    top = conf >= np.median(conf, axis=1, keepdims=True)
+    recs = [_record("line angle error, median (confident half)", "deg",
+                    float(np.median(err[top])), 1.0, dev, params),
+            _record("line angle error, p95 (confident half)", "deg",
+                    float(np.percentile(err[top], 95)), 3.0, dev, params),
+            _record("line angle error, p95 (all pixels)", "deg",
+                    float(np.percentile(err, 95)), None, dev, params)]
+    with tempfile.TemporaryDirectory() as tmp:
+        preset = "paper" if size == "paper" else "small"
+        path = hairocl.synth.make_capture(Path(tmp) / "cap", preset, progress=False,
+                                          frames=1)
+        cap = hairocl.load_capture(path)
+        errs, ious = [], []
+        for j in range(cap.n_cameras):
+            img, truth = cap.image(j, 0), cap.mask(j, 0)
+            keyed = key_image(img)
+            ious.append(segmentation_iou(keyed, truth))
+            m = bank(img[None], keyed[None])
+            errs.append(orientation_error(cap, m.theta[0], m.confidence[0], keyed, j, 0))
+        e = np.concatenate(errs)
+        hair, sil = np.mean(ious, axis=0)
+        cp = params | {"capture": f"synth {preset}, frame 0, {cap.n_cameras} views, keyed masks"}
+        recs += [_record("capture angle error, median (top half confidence)", "deg",
+                         float(np.median(e)), 8.0, dev, cp),
+                 _record("hair IoU (keying vs truth)", "1", float(hair), 0.95, dev, cp,
+                         stage="segment"),
+                 _record("silhouette IoU (keying vs truth)", "1", float(sil), 0.98, dev, cp,
+                         stage="segment")]
     return recs
 
 
@@ -102,10 +145,10 @@ def main(argv=None) -> int:
     recs = []
     for s in stages:
         recs += {"orientation": bench_orientation}[s](a.size, a.device)
-    print(f"{'stage':12} {'metric':30} {'unit':10} {'ours':>12} {'peer':>12} {'ratio':>8}  peer")
+    print(f"{'stage':12} {'metric':50} {'unit':10} {'ours':>12} {'peer':>12} {'ratio':>8}  peer")
     for r in recs:
         f = lambda v: "" if v is None else f"{v:12.4g}"  # noqa: E731
-        print(f"{r['stage']:12} {r['metric']:30} {r['unit']:10} {f(r['ours']):>12} "
+        print(f"{r['stage']:12} {r['metric']:50} {r['unit']:10} {f(r['ours']):>12} "
               f"{f(r['peer']):>12} {f(r['ratio']):>8}  {r['peer_name']}")
     print(f"device: {recs[0]['device'] if recs else '-'}")
     if a.json:

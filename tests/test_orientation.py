@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hairocl.config import OrientationConfig
+from hairocl.accuracy import line_angle_errors
 from hairocl.orientation import OrientationBank, make_bank, orientation_maps
 from reference_orientation import bank_response, orientation_reference
 
@@ -65,26 +66,6 @@ def test_steered_kernels_are_the_rotated_dog():
         assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
 
 
-def _line_image(theta: float, size: int, period: float, rng) -> np.ndarray:
-    yy, xx = np.mgrid[0:size, 0:size].astype(float)
-    c = size / 2
-    t = -(xx - c) * np.sin(theta) + (yy - c) * np.cos(theta)   # across the lines
-    img = 0.5 + 0.4 * np.cos(2 * np.pi * t / period)
-    return img + rng.normal(0, 0.05, img.shape)
-
-
-def line_angle_errors(device, period: float = 6.0, seed: int = 7):
-    """Angle errors (deg) [180, pixels] and confidences on noisy gratings at 0..179 deg."""
-    rng = np.random.default_rng(seed)
-    degs = np.arange(180)
-    imgs = np.stack([_line_image(np.radians(a), 48, period, rng) for a in degs]).astype(np.float32)
-    maps = orientation_maps(imgs, config=OrientationConfig(), device=device)
-    c = slice(16, 32)
-    est = maps.theta[:, c, c].reshape(180, -1)
-    conf = maps.confidence[:, c, c].reshape(180, -1)
-    return _angle_diff(est, np.radians(degs)[:, None]), conf
-
-
 def test_line_angles_every_degree(runtime):
     """Median <= 1 deg, p95 <= 3 deg over the confident half of each image's pixels.
 
@@ -92,7 +73,7 @@ def test_line_angles_every_degree(runtime):
     carry no direction and get low confidence; the measure, like the capture measure of
     issue 3, is taken where the confidence is in the top half.
     """
-    err, conf = line_angle_errors(runtime)
+    err, conf = line_angle_errors(runtime, OrientationConfig())
     top = conf >= np.median(conf, axis=1, keepdims=True)
     assert np.median(err[top]) <= LINE_MEDIAN_DEG, np.median(err[top])
     assert np.percentile(err[top], 95) <= LINE_P95_DEG, np.percentile(err[top], 95)
