@@ -88,3 +88,30 @@ def test_bad_synth_arguments():
         hairocl.synth.make_capture("/nonexistent/x", "small", style="spiky")
     with pytest.raises(ValueError, match="preset 'huge'"):
         hairocl.synth.make_capture("/nonexistent/x", "huge")
+
+
+def test_given_head_mesh(tmp_path):
+    """A head from a mesh (here a bumpy, non-ellipsoidal one): strands stay outside it."""
+    import trimesh
+    base = EllipsoidHead().mesh(subdivisions=3)
+    v = np.asarray(base.vertices) - EllipsoidHead().centre
+    bump = 1.0 + 0.08 * np.sin(3 * np.arctan2(v[:, 1], v[:, 0])) * (v[:, 2] > 0)
+    mesh = trimesh.Trimesh(EllipsoidHead().centre + v * bump[:, None], base.faces, process=False)
+    mesh_path = tmp_path / "head.obj"
+    mesh.export(mesh_path)
+    out = hairocl.synth.make_capture(tmp_path / "cap", "small", progress=False, hairs=80,
+                                     frames=2, cameras=3, width=120, height=90,
+                                     head_mesh=mesh_path)
+    cap = hairocl.load_capture(out)
+    gt = cap.groundtruth()
+    pos = gt["positions"]
+    pts = pos[np.isfinite(pos[..., 0])]
+    roots = pos[:, 0, 0]
+    # roots lie on the given surface; every other point is outside it
+    sdf = hairocl.synth.MeshHead(mesh).implicit(roots) - 1.0  # grid: 1.5 mm spacing
+    assert np.abs(sdf).max() < 2e-3
+    rest = pos[:, :, 2:][np.isfinite(pos[:, :, 2:, 0])]
+    assert not np.any(mesh.contains(rest[::7]))
+    seg = np.linalg.norm(np.diff(pos, axis=2), axis=-1)
+    assert np.abs(seg[np.isfinite(seg)] - float(gt["segment_length"])).max() < LENGTH_TOL
+    assert cap.mask(0, 0).max() == 2

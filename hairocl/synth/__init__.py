@@ -18,11 +18,11 @@ import numpy as np
 from ..cameras import write_cameras_json
 from ..io import atomic_write_bytes, atomic_write_text, save_npz, write_png
 from .groom import STYLES, Groom, animate, make_groom
-from .head import EllipsoidHead, write_obj
+from .head import EllipsoidHead, MeshHead, write_obj
 from .render import head_view, render_view
 from .rig import RIGS, paper_rig, ring_rig
 
-__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "make_capture", "EllipsoidHead"]
+__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "make_capture", "EllipsoidHead", "MeshHead"]
 
 
 @dataclass(frozen=True)
@@ -95,11 +95,12 @@ def _capture_toml(spec: SynthSpec, head: EllipsoidHead, preset: str) -> str:
 
 
 def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
-                 workers: int | None = None, **overrides) -> Path:
+                 workers: int | None = None, head_mesh=None, **overrides) -> Path:
     """Write a synthetic capture to ``out`` and return its path.
 
     ``overrides`` replace fields of the preset's :class:`SynthSpec` (hairs, frames,
-    style, rig, cameras, width, height, seed, …).
+    style, rig, cameras, width, height, seed, …). ``head_mesh`` (a path or a trimesh,
+    metres, +z up, face towards -y) replaces the ellipsoid head.
     """
     if preset not in PRESETS:
         raise ValueError(f"preset '{preset}' is not one of {', '.join(PRESETS)}")
@@ -111,7 +112,7 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
-    head = EllipsoidHead()
+    head = EllipsoidHead() if head_mesh is None else MeshHead(head_mesh)
     cams = build_rig(spec, head)
     groom: Groom = make_groom(head, spec.hairs, spec.style, spec.length, spec.segment, rng)
     wind = np.array([0.0, 1.0, 0.15])

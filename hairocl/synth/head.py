@@ -74,6 +74,13 @@ class EllipsoidHead:
         t = np.where(t0 > 0, t0, t1)
         return np.where(np.isfinite(t) & (t > 0), t, np.inf)
 
+    def hit(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance along unit rays to the first hit (inf for a miss) and the unit surface
+        normal there (for shading)."""
+        t = self.ray_hit(origins, dirs)
+        p = np.asarray(origins) + np.asarray(dirs) * np.where(np.isfinite(t), t, 0.0)[..., None]
+        return t, self.normal(p)
+
     def occluded(self, eye: np.ndarray, points: np.ndarray, slack: float = 1e-4) -> np.ndarray:
         """Whether the head blocks the line of sight from ``eye`` to each point."""
         v = np.asarray(points) - eye
@@ -94,3 +101,96 @@ def write_obj(path, vertices: np.ndarray, faces: np.ndarray) -> bytes:
     lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in np.asarray(vertices)]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(faces)]
     return ("\n".join(lines) + "\n").encode()
+
+
+class MeshHead(EllipsoidHead):
+    """A head given as a closed triangle mesh (metres, +z up unless told).
+
+    Collisions read a signed-distance grid (voxelized mesh, exact EDT both ways, 1.5 mm);
+    ray casts (depth, occlusion, roots) use embree through trimesh. The scalp region rule
+    is the ellipsoid head's, about the mesh's bounding-box centre.
+    """
+
+    PITCH = 1.5e-3  # m, signed-distance grid spacing
+
+    def __init__(self, mesh, face=(0.0, -1.0, 0.0), up=(0.0, 0.0, 1.0)):
+        import trimesh
+        from scipy import ndimage
+        if not isinstance(mesh, trimesh.Trimesh):
+            mesh = trimesh.load(str(mesh), force="mesh")
+        if len(mesh.faces) == 0:
+            raise ValueError("head mesh has no faces")
+        self._mesh = mesh
+        lo, hi = mesh.bounds
+        super().__init__(centre=(lo + hi) / 2, radii=(hi - lo) / 2,
+                         face=np.asarray(face, float), up=np.asarray(up, float))
+        vox = mesh.voxelized(self.PITCH).fill()
+        occ = np.pad(vox.matrix.astype(bool), 4)
+        self._origin = vox.transform[:3, 3] - 4 * self.PITCH
+        inside = ndimage.distance_transform_edt(occ) * self.PITCH
+        outside = ndimage.distance_transform_edt(~occ) * self.PITCH
+        self._sdf = np.where(occ, -(inside - 0.5 * self.PITCH), outside - 0.5 * self.PITCH)
+        self._grad = np.stack(np.gradient(self._sdf, self.PITCH), axis=-1)
+
+    def _sample(self, grid: np.ndarray, p: np.ndarray) -> np.ndarray:
+        from scipy import ndimage
+        g = (np.asarray(p) - self._origin) / self.PITCH
+        coords = g.reshape(-1, 3).T
+        if grid.ndim == 3:
+            return ndimage.map_coordinates(grid, coords, order=1, mode="nearest").reshape(g.shape[:-1])
+        return np.stack([ndimage.map_coordinates(grid[..., i], coords, order=1, mode="nearest")
+                         for i in range(3)], axis=-1).reshape(g.shape)
+
+    def implicit(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (m) to the mesh shifted so that the surface sits at 1, like the
+        ellipsoid's f: below 1 inside."""
+        return 1.0 + self._sample(self._sdf, p)
+
+    def normal(self, p: np.ndarray) -> np.ndarray:
+        g = self._sample(self._grad, p)
+        return g / np.maximum(np.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
+
+    def surface_point(self, directions: np.ndarray) -> np.ndarray:
+        d = np.asarray(directions, float)
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        t = self.ray_hit(np.broadcast_to(self.centre, d.shape), d)
+        t = np.where(np.isfinite(t), t, 0.0)
+        return self.centre + d * t[:, None]
+
+    def push_out(self, p: np.ndarray, margin: float) -> np.ndarray:
+        p = np.array(p, dtype=np.float64)
+        for _ in range(3):
+            sd = self._sample(self._sdf, p)
+            inside = sd < margin
+            if not np.any(inside):
+                break
+            p[inside] += (margin - sd[inside])[:, None] * self.normal(p[inside])
+        return p
+
+    def ray_hit(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        o = np.ascontiguousarray(np.broadcast_to(origins, np.shape(dirs)), dtype=np.float64)
+        d = np.ascontiguousarray(dirs, dtype=np.float64)
+        out = np.full(len(d), np.inf)
+        locs, rays, _ = self._mesh.ray.intersects_location(o, d, multiple_hits=False)
+        if len(rays):
+            out[rays] = np.linalg.norm(locs - o[rays], axis=1)
+        return out
+
+    def hit(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ray distances and normals interpolated from the mesh's vertex normals."""
+        import trimesh
+        o = np.ascontiguousarray(np.broadcast_to(origins, np.shape(dirs)), dtype=np.float64)
+        d = np.ascontiguousarray(dirs, dtype=np.float64)
+        t = np.full(len(d), np.inf)
+        n = np.zeros_like(d)
+        locs, rays, tris = self._mesh.ray.intersects_location(o, d, multiple_hits=False)
+        if len(rays):
+            t[rays] = np.linalg.norm(locs - o[rays], axis=1)
+            bary = trimesh.triangles.points_to_barycentric(self._mesh.triangles[tris], locs)
+            vn = self._mesh.vertex_normals[self._mesh.faces[tris]]       # [k, 3, 3]
+            nn = np.einsum("kj,kjc->kc", bary, vn)
+            n[rays] = nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-12)
+        return t, n
+
+    def mesh(self, subdivisions: int = 4):
+        return self._mesh

@@ -36,11 +36,10 @@ def head_view(cam: Camera, head: EllipsoidHead, light: np.ndarray) -> HeadView:
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     rays = cam.pixel_rays(np.stack([u, v], axis=-1)).reshape(-1, 3)
     eye = cam.center
-    t = head.ray_hit(np.broadcast_to(eye, rays.shape), rays)
+    t, n = head.hit(np.broadcast_to(eye, rays.shape), rays)
     hit = np.isfinite(t)
     pts = eye + rays * np.where(hit, t, 0.0)[:, None]
     depth = np.where(hit, (pts - eye) @ cam.forward, np.inf).reshape(H, W)
-    n = head.normal(pts)
     lam = np.clip(n @ light, 0, 1)
     rim = np.clip(1 + (n * rays).sum(1), 0, 1) ** 3
     skin = SKIN[None, :] * (0.35 + 0.65 * lam[:, None]) + 0.05 * rim[:, None]
