@@ -86,16 +86,18 @@ def render_view(cam: Camera, hv: HeadView, positions: np.ndarray, colours: np.nd
     view = cam.center - 0.5 * (a + b)
     view /= np.linalg.norm(view, axis=1, keepdims=True)
     col_seg = _shade(tang, light, view, colours[sidx[0]]).astype(np.float32)
-    # sub-samples in the image (a 2 mm segment is flat there) under 0.9 px apart
+    # sub-samples in the image (a 2 mm segment is flat there), each segment's own count,
+    # so that samples sit under 0.9 px apart
     seg_px = np.linalg.norm(uvb - uva, axis=1)
-    m = int(np.clip(np.ceil(np.percentile(seg_px, 99.5) / 0.9), 1, 16)) if len(seg_px) else 1
-    f = ((np.arange(m) + 0.5) / m).astype(np.float32)
+    counts = np.clip(np.ceil(seg_px / 0.9), 1, 16).astype(np.int64)
+    seg_of = np.repeat(np.arange(len(seg_px)), counts)
+    starts = np.cumsum(counts) - counts
+    f = ((np.arange(len(seg_of)) - starts[seg_of] + 0.5) / counts[seg_of]).astype(np.float32)
     uva32, duv = uva.astype(np.float32), (uvb - uva).astype(np.float32)
-    u = (uva32[:, 0:1] + duv[:, 0:1] * f).ravel()
-    v = (uva32[:, 1:2] + duv[:, 1:2] * f).ravel()
-    z = (za[:, None] + (zb - za)[:, None] * f).ravel()
-    spacing = np.repeat((seg_px / m).astype(np.float32), m)
-    seg_of = np.repeat(np.arange(len(seg_px)), m)
+    u = uva32[seg_of, 0] + duv[seg_of, 0] * f
+    v = uva32[seg_of, 1] + duv[seg_of, 1] * f
+    z = za[seg_of] + (zb - za)[seg_of] * f
+    spacing = (seg_px / counts).astype(np.float32)[seg_of]
     inside = (u > -1) & (u < W) & (v > -1) & (v < H)
     ui = np.clip(np.rint(u), 0, W - 1).astype(np.int64)
     vi = np.clip(np.rint(v), 0, H - 1).astype(np.int64)
@@ -108,19 +110,17 @@ def render_view(cam: Camera, hv: HeadView, positions: np.ndarray, colours: np.nd
     wz = cover * np.exp(np.clip(-(z - zref) / DEPTH_FALLOFF, -700, 700)).astype(np.float32)
     fu0, fv0 = np.floor(u), np.floor(v)
     fu, fv = u - fu0, v - fv0
-    u0, v0 = fu0.astype(np.int64), fv0.astype(np.int64)
-    idx, wb = [], []
-    for du, dv, w in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)),
-                      (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
-        uu, vv = u0 + du, v0 + dv
-        ok = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
-        idx.append(np.where(ok, vv * W + uu, H * W))  # out of the image: a spare bin
-        wb.append(w)
-    idx, wb = np.concatenate(idx), np.concatenate(wb)
-    n_bins = H * W + 1
+    # accumulate on a grid with a one-pixel border, so that all four bilinear corners of
+    # a sample with -1 < u < W, -1 < v < H land inside it without bounds checks
+    Wp = W + 2
+    i00 = (fv0.astype(np.int64) + 1) * Wp + fu0.astype(np.int64) + 1
+    idx = np.concatenate([i00, i00 + 1, i00 + Wp, i00 + Wp + 1])
+    wb = np.concatenate([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv])
+    n_bins = (H + 2) * Wp
 
     def acc(values: np.ndarray) -> np.ndarray:
-        return np.bincount(idx, weights=np.tile(values, 4) * wb, minlength=n_bins)[:-1]
+        grid = np.bincount(idx, weights=np.tile(values, 4) * wb, minlength=n_bins)
+        return grid.reshape(H + 2, Wp)[1:-1, 1:-1].ravel()
 
     acc_c = acc(cover)
     acc_w = acc(wz)
