@@ -61,13 +61,18 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
-def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
-    """An .npz archive whose bytes depend only on the arrays (fixed zip timestamps)."""
+def npz_bytes(arrays: Mapping[str, np.ndarray], compresslevel: int = 1) -> bytes:
+    """An .npz archive whose bytes depend only on the arrays (fixed zip timestamps).
+
+    Level 1 deflate: float data barely compresses further, and level 6 took 2-3x longer.
+    """
     buf = _io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED,
+                         compresslevel=compresslevel) as zf:
         for name in arrays:
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
+            info._compresslevel = compresslevel  # writestr(ZipInfo) ignores the archive's level
             info.external_attr = 0o644 << 16
             arr = _io.BytesIO()
             a = np.asarray(arrays[name])  # keeps 0-d arrays 0-d, unlike ascontiguousarray

@@ -52,8 +52,10 @@ def test_motion_keeps_lengths_and_stays_off_the_head(small_capture_dir):
     assert move.max() > 5e-3, "frames must differ"
     assert np.allclose(pos[:, :, 0], pos[:, :1, 0]), "roots stay put"
     head = EllipsoidHead(centre=np.asarray(cap.scalp_centre))
-    f = head.implicit(pos[np.isfinite(pos[..., 0])])
-    assert f.min() >= 1.0 - 1e-9, "no strand point inside the head"
+    # roots sit on the surface (float32 storage rounds 1.6 m coordinates by ~0.1 µm)
+    assert np.abs(head.implicit(pos[:, :, 0].astype(np.float64)) - 1.0).max() < 1e-5
+    rest = pos[:, :, 1:][np.isfinite(pos[:, :, 1:, 0])].astype(np.float64)
+    assert head.implicit(rest).min() >= 1.0 - 1e-9, "no strand point inside the head"
 
 
 def _digest(folder: Path) -> dict:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..cameras import write_cameras_json
 from ..io import atomic_write_bytes, atomic_write_text, save_npz, write_png
-from .groom import STYLES, Groom, animate, make_groom
+from .groom import STYLES, Groom, animate_frame, make_groom
 from .head import EllipsoidHead, MeshHead, write_obj
 from .render import head_view, render_view
 from .rig import RIGS, paper_rig, ring_rig
@@ -71,6 +71,16 @@ def build_rig(spec: SynthSpec, head: EllipsoidHead):
 _JOB: dict = {}
 
 
+def _animate_job(k: int) -> np.ndarray:
+    spec = _JOB["spec"]
+    return animate_frame(_JOB["groom"], _JOB["head"], k, spec.fps, _JOB["wind"],
+                         spec.wind_strength)
+
+
+def _head_job(j: int):
+    return head_view(_JOB["cams"][j], _JOB["head"], _JOB["light"])
+
+
 def _render_job(args: tuple[int, int]) -> tuple[int, int]:
     j, k = args
     cams, hvs, pos, groom, light, spec, out = (
@@ -116,40 +126,46 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
     cams = build_rig(spec, head)
     groom: Groom = make_groom(head, spec.hairs, spec.style, spec.length, spec.segment, rng)
     wind = np.array([0.0, 1.0, 0.15])
-    pos = animate(groom, head, spec.frames, spec.fps, wind / np.linalg.norm(wind),
-                  spec.wind_strength)
+    wind /= np.linalg.norm(wind)
     light = _light(head)
-
-    atomic_write_text(out / "capture.toml", _capture_toml(spec, head, preset))
-    write_cameras_json(cams, out / "cameras.json")
-    mesh = head.mesh()
-    atomic_write_bytes(out / "scalp.obj", write_obj(None, mesh.vertices, mesh.faces))
-    save_npz(out / "groundtruth" / "strands.npz", positions=pos,
-             point_count=groom.point_count.astype(np.int32), roots=groom.roots,
-             root_normals=head.normal(groom.roots), colours=groom.colours,
-             segment_length=np.float64(spec.segment), fps=np.float64(spec.fps))
-
-    hvs = [head_view(c, head, light) for c in cams]
-    _JOB.update(cams=cams, hvs=hvs, pos=pos, groom=groom, light=light, spec=spec, out=out)
+    _JOB.update(cams=cams, groom=groom, head=head, light=light, spec=spec, out=out, wind=wind)
     jobs = [(j, k) for k in range(spec.frames) for j in range(len(cams))]
     n_workers = workers or min(len(jobs), os.cpu_count() or 1)
+    pool = None
+    if n_workers > 1 and "fork" in mp.get_all_start_methods():
+        pool = mp.get_context("fork").Pool(n_workers)
+    run = pool.imap if pool else map
     bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="synth: render", unit="img")
     try:
-        if n_workers > 1 and "fork" in mp.get_all_start_methods():
-            with mp.get_context("fork").Pool(n_workers) as pool:
-                for _ in pool.imap_unordered(_render_job, jobs, chunksize=1):
-                    if bar:
-                        bar.update()
-        else:
-            for job in jobs:
-                _render_job(job)
-                if bar:
-                    bar.update()
+        frames = list(run(_animate_job, range(spec.frames)))
+        pos = np.stack(frames, axis=1).astype(np.float32)  # [S, F, P, 3]; 0.1 µm at 2 m
+        hvs = list(run(_head_job, range(len(cams))))
+        atomic_write_text(out / "capture.toml", _capture_toml(spec, head, preset))
+        write_cameras_json(cams, out / "cameras.json")
+        mesh = head.mesh()
+        atomic_write_bytes(out / "scalp.obj", write_obj(None, mesh.vertices, mesh.faces))
+        save_npz(out / "groundtruth" / "strands.npz", positions=pos,
+                 point_count=groom.point_count.astype(np.int32), roots=groom.roots,
+                 root_normals=head.normal(groom.roots), colours=groom.colours,
+                 segment_length=np.float64(spec.segment), fps=np.float64(spec.fps))
+        if pool:  # the workers were forked before these existed: start fresh ones
+            pool.close()
+            pool.join()
+        _JOB.update(hvs=hvs, pos=pos)
+        if pool:
+            pool = mp.get_context("fork").Pool(n_workers)
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(jobs), desc="synth: render", unit="img")
+        for _ in (pool.imap_unordered(_render_job, jobs, chunksize=1) if pool
+                  else map(_render_job, jobs)):
+            if bar:
+                bar.update()
     finally:
         if bar:
             bar.close()
+        if pool:
+            pool.close()
+            pool.join()
         _JOB.clear()
     return out

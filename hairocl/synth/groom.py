@@ -143,9 +143,9 @@ def wind_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * (Kx @ Kx)
 
 
-def animate(groom: Groom, head: EllipsoidHead, frames: int, fps: float,
-            wind: np.ndarray, strength: float = 0.45, frequency: float = 1.3) -> np.ndarray:
-    """Positions [S, F, P, 3] in a gusting wind: tips move centimetres, roots stay put."""
+def animate_frame(groom: Groom, head: EllipsoidHead, k: int, fps: float, wind: np.ndarray,
+                  strength: float = 0.45, frequency: float = 1.3) -> np.ndarray:
+    """Positions [S, P, 3] of frame k in a gusting wind: tips move centimetres, roots stay."""
     S, Pm1, _ = groom.tangents.shape
     seg = groom.segment_length
     axis = np.cross(wind, head.up)
@@ -155,27 +155,33 @@ def animate(groom: Groom, head: EllipsoidHead, frames: int, fps: float,
     frac = np.clip(s[None, :] / np.maximum(total[:, None], 1e-9), 0, 1)  # [S, P-1]
     # coherent phase: neighbours move together (a wave travelling with the wind)
     wave = 18.0 * (groom.roots @ (wind / np.linalg.norm(wind))) + 0.3 * groom.phase
-    out = np.full((S, frames, Pm1 + 1, 3), np.nan)
-    for k in range(frames):
-        tsec = k / fps
-        gust = 0.55 + 0.45 * np.sin(2 * np.pi * frequency * tsec + wave)  # [S]
-        flutter = 0.08 * np.sin(2 * np.pi * 2.7 * frequency * tsec + 2 * wave)[:, None] * frac
-        angle = strength * gust[:, None] * frac ** 1.3 + flutter        # [S, P-1]
-        R = wind_rotation(axis, angle)                                  # [S, P-1, 3, 3]
-        t = np.einsum("spij,spj->spi", R, groom.tangents)
-        p = groom.roots.copy()
-        out[:, k, 0] = p
-        for i in range(Pm1):
-            ti = t[:, i]
-            alive = np.isfinite(ti[:, 0])
-            ti = np.where(alive[:, None], ti, 0.0)
-            q = p + seg * ti
-            for _ in range(3):
-                q = head.push_out(q, COLLISION_MARGIN * min(1.0, (i + 1) / 3))
-                d = q - p
-                d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-                q = p + seg * d
-            q = np.where(alive[:, None], q, np.nan)
-            out[:, k, i + 1] = q
-            p = np.where(alive[:, None], q, p)
+    tsec = k / fps
+    gust = 0.55 + 0.45 * np.sin(2 * np.pi * frequency * tsec + wave)  # [S]
+    flutter = 0.08 * np.sin(2 * np.pi * 2.7 * frequency * tsec + 2 * wave)[:, None] * frac
+    angle = strength * gust[:, None] * frac ** 1.3 + flutter        # [S, P-1]
+    R = wind_rotation(axis, angle)                                  # [S, P-1, 3, 3]
+    t = np.einsum("spij,spj->spi", R, groom.tangents)
+    out = np.full((S, Pm1 + 1, 3), np.nan)
+    p = groom.roots.copy()
+    out[:, 0] = p
+    for i in range(Pm1):
+        ti = t[:, i]
+        alive = np.isfinite(ti[:, 0])
+        ti = np.where(alive[:, None], ti, 0.0)
+        q = p + seg * ti
+        for _ in range(3):
+            q = head.push_out(q, COLLISION_MARGIN * min(1.0, (i + 1) / 3))
+            d = q - p
+            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+            q = p + seg * d
+        q = np.where(alive[:, None], q, np.nan)
+        out[:, i + 1] = q
+        p = np.where(alive[:, None], q, p)
     return out
+
+
+def animate(groom: Groom, head: EllipsoidHead, frames: int, fps: float,
+            wind: np.ndarray, strength: float = 0.45, frequency: float = 1.3) -> np.ndarray:
+    """Positions [S, F, P, 3] of every frame (see :func:`animate_frame`)."""
+    return np.stack([animate_frame(groom, head, k, fps, wind, strength, frequency)
+                     for k in range(frames)], axis=1)

@@ -20,6 +20,7 @@ GREEN = np.array([0.16, 0.55, 0.20])
 SKIN = np.array([0.86, 0.60, 0.48])
 DEPTH_FALLOFF = 2.5e-3      # m: soft z-buffer scale between overlapping strands
 HAIR_ALPHA = 0.5            # a pixel is labelled hair when strand coverage passes this
+SAMPLE_SPACING = 1.2        # px between strand samples: each splats a 2 px bilinear footprint
 
 
 @dataclass
@@ -87,9 +88,9 @@ def render_view(cam: Camera, hv: HeadView, positions: np.ndarray, colours: np.nd
     view /= np.linalg.norm(view, axis=1, keepdims=True)
     col_seg = _shade(tang, light, view, colours[sidx[0]]).astype(np.float32)
     # sub-samples in the image (a 2 mm segment is flat there), each segment's own count,
-    # so that samples sit under 0.9 px apart
+    # so that samples sit at most SAMPLE_SPACING apart
     seg_px = np.linalg.norm(uvb - uva, axis=1)
-    counts = np.clip(np.ceil(seg_px / 0.9), 1, 16).astype(np.int64)
+    counts = np.clip(np.ceil(seg_px / SAMPLE_SPACING), 1, 16).astype(np.int64)
     seg_of = np.repeat(np.arange(len(seg_px)), counts)
     starts = np.cumsum(counts) - counts
     f = ((np.arange(len(seg_of)) - starts[seg_of] + 0.5) / counts[seg_of]).astype(np.float32)
