@@ -11,6 +11,11 @@ from .config import Config
 from .device import (DeviceMemoryError, KernelBuildError, choose_device, get_runtime,
                      list_devices)
 from . import synth
+from .orientation import OrientationMaps, orientation_maps
+from .pyramid import build_pyramid
+from .segment import segment
+from .volume import Volume, carve
+from .roots import Roots, roots
 
 __version__ = "0.1.0"
 
@@ -18,4 +23,6 @@ __all__ = [
     "Camera", "Capture", "CaptureError", "Config", "DeviceMemoryError", "KernelBuildError",
     "choose_device", "get_runtime", "list_devices", "load_capture", "read_cameras_json",
     "read_colmap", "read_opencv_yaml", "synth", "__version__",
+    "OrientationMaps", "orientation_maps", "build_pyramid", "segment", "Volume", "carve",
+    "Roots", "roots",
 ]

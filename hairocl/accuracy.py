@@ -48,6 +48,31 @@ def true_orientation(capture: Capture, j: int, k: int) -> np.ndarray:
     return out.reshape(cam.height, cam.width)
 
 
+def seen_by_masks(capture: Capture, points: np.ndarray, k: int) -> np.ndarray:
+    """bool [P, C]: in the camera's view, not hidden by the scalp mesh, on a hair pixel of
+    that camera's frame-k labels (the capture's masks)."""
+    out = np.zeros((len(points), capture.n_cameras), bool)
+    for j, c in enumerate(capture.cameras):
+        uv, z = c.project(points, return_depth=True)
+        ok = (z > 0) & c.in_image(uv)
+        d = c.center - points
+        dist = np.linalg.norm(d, axis=1)
+        d /= dist[:, None]
+        idx = np.nonzero(ok)[0]
+        if len(idx):
+            locs, rays, _ = capture.scalp.ray.intersects_location(
+                points[idx] + d[idx] * 1e-4, d[idx], multiple_hits=False)
+            if len(rays):
+                hidden = np.linalg.norm(locs - points[idx][rays], axis=1) < dist[idx][rays]
+                ok[idx[rays[hidden]]] = False
+        m = capture.mask(j, k)
+        px = np.rint(np.nan_to_num(uv)).astype(np.int64)
+        px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
+        px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
+        out[:, j] = ok & (m[px[:, 1], px[:, 0]] == 2)
+    return out
+
+
 def angle_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Undirected line-angle difference in degrees, in [0, 90]."""
     d = np.abs(a - b) % np.pi

@@ -71,6 +71,14 @@ class VolumeConfig:
     voxel_size: float = _p(2e-3, "m", "grid spacing of the carve and the distance fields")
     margin: float = _p(0.15, "m", "box around the scalp mesh, before it is cut to the views")
     visibility_eps_voxels: float = _p(2.0, "voxels", "depth test slack, scaled by 1/|n.v|")
+    silhouette_slack: float = _p(1.5, "px", "a camera carves only past this distance beyond "
+                                            "the voxel's footprint: single strands fall under "
+                                            "half a pixel's coverage and out of the mask")
+    min_views: int = _p(2, "count", "a voxel seen by fewer cameras is not in the hull (one view "
+                                    "leaves depth unconstrained)")
+    outside_band: float = _p(10e-3, "m", "the grid keeps this much room outside the hull for ld")
+    depth_scale: int = _p(0, "1", "depth maps at 1/depth_scale of the image resolution; 0: as "
+                                  "many pixels as a voxel spans (the hull has no finer detail)")
 
 
 @dataclass
@@ -81,6 +89,8 @@ class RootsConfig:
     scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up")
     face_exclusion: float = _p(60.0, "deg", "no roots within this angle of the face direction, "
                                             "below the brow")
+    brow_elevation: float = _p(20.0, "deg", "the brow: elevation above the horizontal through "
+                                            "the scalp centre (ALGORITHM.md leaves it unnamed)")
 
 
 @dataclass

@@ -1,0 +1,137 @@
+"""Hair roots and initial growth directions (paper §4; ALGORITHM.md, Roots).
+
+Saff-Kuijlaars directions from a centre inside the scalp; a ray along each meets the
+scalp mesh (embree) at a candidate root. It is kept inside the scalp region and where
+the hair mask of its most fronto-parallel camera (the one facing it most squarely) says
+hair in frame 0. The initial direction is the paper's heuristic about the capture's up
+axis; roots are fixed to the scalp and taken from frame 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .capture import Capture
+from .config import Config, RootsConfig
+from .errors import CaptureError
+
+HAIR = 2
+
+
+@dataclass
+class Roots:
+    """Root positions, initial directions, scalp normals, and where each came from."""
+
+    positions: np.ndarray    # [R, 3]
+    directions: np.ndarray   # [R, 3] unit
+    normals: np.ndarray      # [R, 3] unit, outward
+    sphere: np.ndarray       # [R, 3] the Saff-Kuijlaars direction of each root
+    camera: np.ndarray       # [R] the fronto-parallel camera that said "hair"
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
+def saff_kuijlaars(n: int) -> np.ndarray:
+    """n nearly evenly spread unit vectors (Saff & Kuijlaars 1997), z from -1 to 1."""
+    if n < 1:
+        return np.zeros((0, 3))
+    k = np.arange(1, n + 1, dtype=np.float64)
+    h = -1.0 + 2.0 * (k - 1) / max(n - 1, 1)
+    theta = np.arccos(np.clip(h, -1, 1))
+    phi = np.zeros(n)
+    for i in range(1, n - 1):
+        phi[i] = (phi[i - 1] + 3.6 / np.sqrt(n * (1 - h[i] ** 2))) % (2 * np.pi)
+    return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], 1)
+
+
+def _frame(up: np.ndarray, face: np.ndarray | None) -> np.ndarray:
+    """Rotation whose third row is up (so that z along up reads the paper's heuristic)."""
+    z = up / np.linalg.norm(up)
+    ref = face if face is not None and abs(np.dot(face, z)) < 0.99 else \
+        (np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0]))
+    x = ref - np.dot(ref, z) * z
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def scalp_region(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
+                 face: np.ndarray | None, cfg: RootsConfig, whole_head: bool) -> np.ndarray:
+    """Whether points lie where hair grows: everywhere on a scalp-only mesh; on a whole
+    head, a cap about up, less the face below the brow."""
+    if not whole_head:
+        return np.ones(len(points), bool)
+    d = points - centre
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    polar = np.degrees(np.arccos(np.clip(d @ up, -1, 1)))
+    keep = polar <= cfg.scalp_polar_max
+    if face is not None:
+        to_face = np.degrees(np.arccos(np.clip(d @ face, -1, 1)))
+        below_brow = np.degrees(np.arcsin(np.clip(d @ up, -1, 1))) < cfg.brow_elevation
+        keep &= ~((to_face < cfg.face_exclusion) & below_brow)
+    return keep
+
+
+def heuristic_directions(sphere: np.ndarray, up: np.ndarray, face: np.ndarray | None) -> np.ndarray:
+    """The paper's d0: -up below the equator, else the tangent with the most negative up
+    component (at the exact pole, towards the back of the head)."""
+    z = sphere @ up
+    d = -(up[None, :] - z[:, None] * sphere)          # -up projected onto the tangent plane
+    n = np.linalg.norm(d, axis=1)
+    back = -face if face is not None else _frame(up, None)[0]
+    back = back - np.dot(back, up) * up
+    back /= np.linalg.norm(back)
+    d = np.where(n[:, None] > 1e-9, d / np.maximum(n, 1e-12)[:, None], back[None, :])
+    return np.where((z < 0)[:, None], -up[None, :], d)
+
+
+def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
+          config: Config | None = None) -> Roots:
+    """Roots on the scalp where frame 0's hair masks say hair (see module docstring)."""
+    from .segment import segment
+    cfg = (config or Config()).roots
+    if labels is None:
+        labels = segment(capture, config)
+    mesh = capture.scalp
+    centre = capture.scalp_centre if capture.scalp_centre is not None \
+        else np.asarray(mesh.bounding_sphere.primitive.center)
+    up = capture.up / np.linalg.norm(capture.up)
+    R = _frame(up, capture.face)
+    sphere = saff_kuijlaars(cfg.count) @ R          # z of the construction along up
+    origins = np.broadcast_to(centre, sphere.shape)
+    locs, ray_idx, tri = mesh.ray.intersects_location(np.ascontiguousarray(origins),
+                                                      np.ascontiguousarray(sphere),
+                                                      multiple_hits=False)
+    if len(ray_idx) == 0:
+        raise CaptureError(capture.scalp_path, "no ray from the scalp centre meets the scalp "
+                                               "mesh: set scalp_centre in capture.toml")
+    order = np.argsort(ray_idx)
+    locs, ray_idx, tri = locs[order], ray_idx[order], tri[order]
+    normals = mesh.face_normals[tri]
+    flip = np.sum(normals * (locs - centre), axis=1) < 0
+    normals[flip] *= -1
+    keep = scalp_region(locs, centre, up, capture.face, cfg, capture.scalp_kind == "head")
+    cam_of = np.full(len(locs), -1)
+    best = np.full(len(locs), -np.inf)
+    for j, c in enumerate(capture.cameras):
+        uv, z = c.project(locs, return_depth=True)
+        view = c.center - locs
+        view /= np.linalg.norm(view, axis=1, keepdims=True)
+        facing = np.sum(view * normals, axis=1)
+        ok = (z > 0) & c.in_image(uv) & (facing > 0) & (facing > best)
+        best = np.where(ok, facing, best)
+        cam_of = np.where(ok, j, cam_of)
+    hair = np.zeros(len(locs), bool)
+    for j in np.unique(cam_of[cam_of >= 0]):
+        sel = cam_of == j
+        c = capture.cameras[j]
+        px = np.rint(c.project(locs[sel])).astype(np.int64)
+        px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
+        px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
+        hair[sel] = labels[j, 0][px[:, 1], px[:, 0]] == HAIR
+    keep &= hair
+    sp = sphere[ray_idx][keep]
+    return Roots(locs[keep], heuristic_directions(sp, up, capture.face), normals[keep], sp,
+                 cam_of[keep])

@@ -1,0 +1,61 @@
+/* Visual-hull carve (paper §3.1; DESIGN.md): occupancy of a voxel grid for many frames.
+ *
+ * A voxel stays when at least MIN_VIEWS cameras see it (its centre projects inside the
+ * image, in front of the camera) and in every one of them its footprint touches the
+ * silhouette: the pixel's distance to the nearest silhouette pixel is at most the
+ * voxel's projected radius plus a slack (px) for strands the masks miss. A camera whose image does not contain the voxel does not
+ * carve it (the paper's rig films one side). Conservative by the footprint, so thin
+ * strands between voxel centres are not carved away.
+ *
+ * Camera record (24 floats): fx fy cx cy skew k1 k2 p1 p2 k3 R[9] t[3] width height.
+ */
+#if !defined(NCAM) || !defined(MIN_VIEWS)
+#error "carve.cl needs -D NCAM=<cameras> -D MIN_VIEWS=<views>"
+#endif
+
+#define CAM_STRIDE 24
+
+/* Pixel coordinates (OpenCV model with distortion) and camera depth of a world point. */
+inline float3 project_point(__global const float *c, const float3 p)
+{
+    const float3 pc = (float3)(c[10] * p.x + c[11] * p.y + c[12] * p.z + c[19],
+                               c[13] * p.x + c[14] * p.y + c[15] * p.z + c[20],
+                               c[16] * p.x + c[17] * p.y + c[18] * p.z + c[21]);
+    if (pc.z <= 1e-9f) return (float3)(-1e9f, -1e9f, pc.z);
+    const float xn = pc.x / pc.z, yn = pc.y / pc.z;
+    const float r2 = xn * xn + yn * yn;
+    const float radial = 1.0f + r2 * (c[5] + r2 * (c[6] + r2 * c[9]));
+    const float xd = xn * radial + 2.0f * c[7] * xn * yn + c[8] * (r2 + 2.0f * xn * xn);
+    const float yd = yn * radial + c[7] * (r2 + 2.0f * yn * yn) + 2.0f * c[8] * xn * yn;
+    return (float3)(c[0] * xd + c[4] * yd + c[2], c[1] * yd + c[3], pc.z);
+}
+
+__kernel void carve_occupancy(__global const float *cams,      /* [NCAM, 24] */
+                              __global const uchar *dist,      /* [F, NCAM, H, W] px, <= 255 */
+                              const int W, const int H,
+                              const float ox, const float oy, const float oz,
+                              const float voxel, const float footprint, const float slack,
+                              const int nx, const int ny, const int nz,
+                              __global uchar *occ)             /* [F, nx, ny, nz] */
+{
+    const int z = get_global_id(0), y = get_global_id(1), xf = get_global_id(2);
+    if (z >= nz || y >= ny) return;
+    const int x = xf % nx, f = xf / nx;
+    const float3 p = (float3)(ox + ((float)x + 0.5f) * voxel, oy + ((float)y + 0.5f) * voxel,
+                              oz + ((float)z + 0.5f) * voxel);
+    int views = 0;
+    uchar keep = 1;
+    for (int j = 0; j < NCAM && keep; ++j) {
+        __global const float *c = cams + j * CAM_STRIDE;
+        const float3 uvz = project_point(c, p);
+        if (uvz.z <= 1e-9f) continue;
+        if (uvz.x < -0.5f || uvz.x >= (float)W - 0.5f || uvz.y < -0.5f || uvz.y >= (float)H - 0.5f)
+            continue;
+        ++views;
+        const int px = clamp((int)floor(uvz.x + 0.5f), 0, W - 1);
+        const int py = clamp((int)floor(uvz.y + 0.5f), 0, H - 1);
+        const float d = (float)dist[(((size_t)f * NCAM + j) * H + py) * W + px];
+        if (d > footprint * c[0] / uvz.z + slack) keep = 0;
+    }
+    occ[(((size_t)f * nx + x) * ny + y) * nz + z] = (keep && views >= MIN_VIEWS) ? 1 : 0;
+}

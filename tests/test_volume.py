@@ -1,0 +1,164 @@
+"""The hair volume: carve kernel vs NumPy, hull and distance fields vs brute force,
+visibility vs ray casts, roots vs ground truth, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+import hairocl
+from hairocl.accuracy import seen_by_masks
+from hairocl.config import Config
+from hairocl.errors import CaptureError
+from hairocl.roots import roots, saff_kuijlaars
+from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
+from hairocl.volume import Carver, Grid, carve, silhouette_distance
+from reference_carve import carve_reference
+
+ROUNDOFF_PX = 1e-3      # float32 projection of ~1 m points to ~500 px: errors near 1e-4 px
+HULL_HOLDS = 0.99       # issue 4
+VIS_AGREE = 0.99
+VIS_TWO = 0.50
+
+
+@pytest.fixture(scope="module")
+def small_volume(small_capture_dir):
+    cap = hairocl.load_capture(small_capture_dir)
+    return cap, carve(cap)
+
+
+@pytest.mark.parametrize("n_cams,shape,frames", [(3, (15, 17, 13), 1), (5, (9, 21, 7), 3)])
+def test_carve_kernel_matches_numpy(runtime, n_cams, shape, frames):
+    rng = np.random.default_rng(n_cams * 100 + shape[0])
+    cams = build_rig(SynthSpec(cameras=n_cams, width=67, height=45), EllipsoidHead())
+    H, W = 45, 67
+    labels = np.zeros((frames, n_cams, H, W), np.uint8)
+    yy, xx = np.mgrid[0:H, 0:W]
+    for f in range(frames):
+        for j in range(n_cams):  # a few random blobs per image
+            for _ in range(4):
+                cx, cy, r = rng.uniform(0, W), rng.uniform(0, H), rng.uniform(4, 14)
+                labels[f, j][(xx - cx) ** 2 + (yy - cy) ** 2 < r * r] = 2
+    dist = silhouette_distance(labels)
+    centre = EllipsoidHead().centre
+    voxel = 0.3 / max(shape)
+    origin = centre - voxel * np.array(shape) / 2 + rng.uniform(-0.01, 0.01, 3)
+    grid = Grid(origin, voxel, shape)
+    got = Carver(cams, grid, 2, runtime, slack_px=0.5)(dist)
+    ref, margin = carve_reference(cams, dist, origin, voxel, shape, 2, 0.5)
+    differ = got.astype(bool) != ref
+    assert ref.any() and (~ref).any(), "the test needs both kept and carved voxels"
+    assert np.all(margin[np.any(differ, axis=0)] < ROUNDOFF_PX), int(differ.sum())
+
+
+def test_hull_holds_the_seen_truth(small_volume):
+    cap, vol = small_volume
+    gt = cap.groundtruth()["positions"]
+    for k in range(cap.n_frames):
+        p = gt[:, k].reshape(-1, 3).astype(np.float64)
+        p = p[np.isfinite(p[:, 0])]
+        two = seen_by_masks(cap, p, k).sum(axis=1) >= 2
+        idx = np.rint(vol.grid.to_index(p[two])).astype(int)
+        inside = vol.occupancy[k][tuple(idx.T)]
+        assert inside.mean() >= HULL_HOLDS, (k, inside.mean())
+
+
+def test_ld_within_a_voxel_of_the_hull_surface(small_volume):
+    cap, vol = small_volume
+    from hairocl.volume import hull_mesh
+    rng = np.random.default_rng(0)
+    k = 1
+    mesh = hull_mesh(vol.occupancy[k], vol.grid)
+    pts = mesh.sample(400, seed=1) + rng.normal(0, 6e-3, (400, 3))
+    _, dist, _ = trimesh.proximity.closest_point(mesh, pts)
+    ld = vol.ld(pts, k)
+    assert np.all(np.abs(np.abs(ld) - dist) <= vol.voxel_size), np.abs(np.abs(ld) - dist).max()
+    inside = mesh.contains(pts)
+    far = dist > vol.voxel_size
+    assert np.all((ld[far] > 0) == inside[far])
+
+
+def test_lh_within_a_voxel_of_the_scalp(small_volume):
+    cap, vol = small_volume
+    rng = np.random.default_rng(2)
+    pts = cap.scalp.sample(400, seed=3) + rng.normal(0, 8e-3, (400, 3))
+    _, dist, _ = trimesh.proximity.closest_point(cap.scalp, pts)
+    signed = np.where(cap.scalp.contains(pts), -dist, dist)
+    lh = vol.lh(pts)
+    assert np.abs(lh - signed).max() <= vol.voxel_size
+
+
+def test_surface_visibility_agrees_with_ray_casts(small_volume):
+    """The depth-map rule against exact rays to each surface voxel, with the same slack and
+    the same normals (central differences of ld at the voxel): only the depth map differs."""
+    cap, vol = small_volume
+    from hairocl.volume import _gradient_at, _surface, hull_mesh
+    eps = Config().volume.visibility_eps_voxels * vol.voxel_size
+    agree = total = 0
+    for k in (0, 2):
+        mesh = hull_mesh(vol.occupancy[k], vol.grid)
+        surf = np.argwhere(_surface(vol.occupancy[k]))
+        pick = surf[np.random.default_rng(4 + k).choice(len(surf), 600, replace=False)]
+        pts = vol.grid.centres(pick)
+        n = -_gradient_at(vol.ld_field[k].astype(np.float32), pick, vol.voxel_size)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        got = vol.visible(pts, k)
+        for j, c in enumerate(cap.cameras):
+            uv, z = c.project(pts, return_depth=True)
+            inview = (z > 0) & c.in_image(uv)
+            d = pts - c.center
+            dist = np.linalg.norm(d, axis=1)
+            d /= dist[:, None]
+            hit = np.full(len(pts), np.inf)
+            locs, rays, _ = mesh.ray.intersects_location(
+                np.broadcast_to(c.center, d.shape).copy(), d, multiple_hits=False)
+            hit[rays] = np.linalg.norm(locs - c.center, axis=1)
+            cosang = np.maximum(np.abs(np.sum(n * -d, axis=1)), 0.2)
+            ref = inview & (dist <= hit + eps / cosang)
+            agree += int(np.sum(ref == got[:, j]))
+            total += len(pts)
+    assert agree / total >= VIS_AGREE, agree / total
+
+
+def test_seen_truth_gets_two_visible_cameras(small_volume):
+    cap, vol = small_volume
+    gt = cap.groundtruth()["positions"]
+    p = gt[:, 0].reshape(-1, 3).astype(np.float64)
+    p = p[np.isfinite(p[:, 0])]
+    two = seen_by_masks(cap, p, 0).sum(axis=1) >= 2
+    share = np.mean(vol.visible(p[two], 0).sum(axis=1) >= 2)
+    assert share >= VIS_TWO, share
+
+
+def test_roots_on_scalp_near_true_roots(tmp_path):
+    from scipy.spatial import cKDTree
+    path = hairocl.synth.make_capture(tmp_path / "dense", "small", progress=False, hairs=3000,
+                                      frames=1)
+    cap = hairocl.load_capture(path)
+    r = roots(cap)
+    assert len(r) > 500
+    _, dist, _ = trimesh.proximity.closest_point(cap.scalp, r.positions)
+    assert dist.max() < 0.5e-3
+    d, _ = cKDTree(cap.groundtruth()["roots"]).query(r.positions)
+    assert np.mean(d < 5e-3) >= 0.90, np.mean(d < 5e-3)
+    assert np.allclose(np.linalg.norm(r.directions, axis=1), 1.0)
+    # the paper's heuristic: below the equator straight down, above it down the tangent
+    assert np.all(r.directions @ cap.up <= 1e-9)
+
+
+def test_saff_kuijlaars_spread():
+    from scipy.spatial import cKDTree
+    p = saff_kuijlaars(2000)
+    assert np.allclose(np.linalg.norm(p, axis=1), 1)
+    d, _ = cKDTree(p).query(p, k=2)
+    nn = d[:, 1]
+    assert nn.max() / nn.min() < 2.0 and abs(p.mean(axis=0)).max() < 0.01
+
+
+def test_empty_silhouette_is_refused(small_volume):
+    cap, _ = small_volume
+    labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)] for j in range(cap.n_cameras)])
+    labels[2, 1] = 0
+    with pytest.raises(CaptureError, match=r"frame 1: .*camera 'cam02'"):
+        carve(cap, labels)
