@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("orientation",)
+STAGES = ("orientation", "volume")
 
 
 def timed(fn, repeats: int = 3, warmup: int = 1) -> tuple[float, float]:
@@ -126,6 +126,94 @@ def _orientation_accuracy(size, bank, dev, params) -> list[dict]:
     return recs
 
 
+def numpy_carve(cams, dist, grid, min_views: int, slack: float) -> np.ndarray:
+    """The peer: the same carve rule, vectorized over voxels with NumPy (float32)."""
+    F, C, H, W = dist.shape
+    idx = np.stack(np.meshgrid(*(np.arange(n, dtype=np.float32) for n in grid.shape),
+                               indexing="ij"), -1).reshape(-1, 3)
+    p = grid.origin.astype(np.float32) + (idx + 0.5) * np.float32(grid.voxel_size)
+    foot = np.float32(grid.voxel_size * np.sqrt(3) / 2)
+    out = np.empty((F, len(p)), bool)
+    proj = []
+    for c in cams:  # projections do not change between frames: the peer may reuse them
+        pc = p @ c.R.T.astype(np.float32) + c.t.astype(np.float32)
+        z = pc[:, 2]
+        xn, yn = pc[:, 0] / z, pc[:, 1] / z
+        xd, yd = c.distort(xn, yn)
+        u = c.K[0, 0] * xd + c.K[0, 1] * yd + c.K[0, 2]
+        v = c.K[1, 1] * yd + c.K[1, 2]
+        seen = (z > 1e-9) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5)
+        pix = (np.clip(np.floor(v + 0.5), 0, H - 1).astype(np.int64) * W
+               + np.clip(np.floor(u + 0.5), 0, W - 1).astype(np.int64))
+        proj.append((seen, pix, foot * c.K[0, 0] / np.where(z > 0, z, 1) + slack))
+    for f in range(F):
+        keep = np.ones(len(p), bool)
+        views = np.zeros(len(p), np.int32)
+        for j, (seen, pix, r) in enumerate(proj):
+            d = dist[f, j].reshape(-1)[pix]
+            keep &= ~(seen & (d > r))
+            views += seen
+        out[f] = keep & (views >= min_views)
+    return out.reshape((F,) + tuple(grid.shape))
+
+
+def bench_volume(size: str, device) -> list[dict]:
+    import tempfile
+    import hairocl
+    from hairocl.config import Config
+    from scipy.ndimage import distance_transform_edt
+    from hairocl.volume import (Carver, _surface, auto_depth_scale, box_grid, carve,
+                                depth_map, hull_mesh, silhouette_distance)
+    cfg = Config().volume
+    recs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        preset = "paper" if size == "paper" else "small"
+        path = hairocl.synth.make_capture(Path(tmp) / "cap", preset, progress=False, frames=2)
+        cap = hairocl.load_capture(path)
+        labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)]
+                           for j in range(cap.n_cameras)])
+        dist = np.ascontiguousarray(silhouette_distance(labels).transpose(1, 0, 2, 3))
+        grid = box_grid(cap, cfg)
+        carver = Carver(cap.cameras, grid, cfg.min_views, device, cfg.silhouette_slack)
+        t_ours, spread = timed(lambda: carver(dist), repeats=3)
+        t_peer, _ = timed(lambda: numpy_carve(cap.cameras, dist, grid, cfg.min_views,
+                                              cfg.silhouette_slack), repeats=1, warmup=0)
+        tests = dist.shape[0] * dist.shape[1] * int(np.prod(grid.shape))
+        dev = carver.rt.name
+        params = {"capture": f"synth {preset}", "frames": cap.n_frames,
+                  "cameras": cap.n_cameras, "grid": list(grid.shape),
+                  "voxel_mm": grid.voxel_size * 1e3}
+        recs.append({"stage": "volume", "metric": "carve throughput", "unit": "Gtest/s",
+                     "ours": tests / t_ours / 1e9, "peer": tests / t_peer / 1e9,
+                     "peer_name": "NumPy carve (vectorized)", "ratio": t_peer / t_ours,
+                     "device": dev, "params": params | {"spread_s": spread}})
+        vol = carve(cap, labels, Config(), device)
+        occ = vol.occupancy[0]
+        surf = _surface(occ)
+        t_edt, _ = timed(lambda: distance_transform_edt(~surf, sampling=vol.voxel_size,
+                                                        return_indices=True), repeats=2)
+        t_plain, _ = timed(lambda: distance_transform_edt(~surf, sampling=vol.voxel_size),
+                           repeats=2)
+        recs.append({"stage": "volume", "metric": "distance field + nearest surface voxel",
+                     "unit": "Mvoxel/s", "ours": occ.size / t_edt / 1e6,
+                     "peer": occ.size / t_plain / 1e6,
+                     "peer_name": "scipy EDT, distances only", "ratio": t_plain / t_edt,
+                     "device": "host (scipy EDT with indices)",
+                     "params": params | {"cropped_grid": list(occ.shape)}})
+        mesh = hull_mesh(occ, vol.grid)
+        scale = auto_depth_scale(cap.cameras, vol.grid)
+        t_dm, _ = timed(lambda: [depth_map(mesh, c, scale) for c in cap.cameras], repeats=2)
+        recs.append({"stage": "volume", "metric": "depth maps", "unit": "maps/s",
+                     "ours": cap.n_cameras / t_dm, "peer": None, "peer_name": "",
+                     "ratio": None, "device": "host (embree)",
+                     "params": params | {"depth_scale": scale, "faces": len(mesh.faces)}})
+        per_frame = (vol.nbytes() - vol.lh_field.nbytes) / cap.n_frames
+        recs.append({"stage": "volume", "metric": "host memory per frame", "unit": "MiB",
+                     "ours": per_frame / 2**20, "peer": 4096 / 30, "peer_name": "4 GiB / 30 frames",
+                     "ratio": None, "device": "host", "params": params})
+    return recs
+
+
 def _peak_flops(rt) -> float:
     """A nominal peak: compute units x clock x 32 flop/cycle (AVX2 FMA, two ports) on CPUs,
     x 256 on GPUs (a CUDA SM: 128 FP32 lanes x 2); a floor, not a promise."""
@@ -144,7 +232,7 @@ def main(argv=None) -> int:
     stages = STAGES if a.stage == "all" else (a.stage,)
     recs = []
     for s in stages:
-        recs += {"orientation": bench_orientation}[s](a.size, a.device)
+        recs += {"orientation": bench_orientation, "volume": bench_volume}[s](a.size, a.device)
     print(f"{'stage':12} {'metric':50} {'unit':10} {'ours':>12} {'peer':>12} {'ratio':>8}  peer")
     for r in recs:
         f = lambda v: "" if v is None else f"{v:12.4g}"  # noqa: E731

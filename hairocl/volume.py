@@ -23,6 +23,7 @@ from .errors import CaptureError
 
 CAM_STRIDE = 24
 MAX_DIST_PX = 255
+CARVE_BATCH_BYTES = 256 << 20  # device memory for one carve launch
 
 
 @dataclass(frozen=True)
@@ -100,8 +101,10 @@ class Carver:
         nx, ny, nz = self.grid.shape
         vox = nx * ny * nz
         per_frame = vox + C * H * W
-        chunk = max(1, min(F, self.rt.fit_count(per_frame, fraction=0.25)))
-        out = np.empty((F, nx, ny, nz), np.uint8)
+        # a bounded batch of frames per launch: on a CPU device these buffers are host memory
+        chunk = max(1, min(F, self.rt.fit_count(per_frame, fraction=0.25),
+                           CARVE_BATCH_BYTES // per_frame))
+        out = np.empty((F, nx, ny, nz), np.bool_)  # the kernel writes 0/1 bytes
         o = self.grid.origin.astype(np.float32)
         foot = np.float32(self.grid.voxel_size * np.sqrt(3) / 2)
         for s in range(0, F, chunk):
@@ -161,7 +164,7 @@ class Volume:
     occupancy: np.ndarray          # bool [F, nx, ny, nz]
     ld_field: np.ndarray           # float16 [F, nx, ny, nz], metres, + inside
     lh_field: np.ndarray           # float32 [nx, ny, nz], metres, + outside the head
-    vis_bits: np.ndarray           # uint32/uint64 [F, nx, ny, nz]: nearest surface voxel's bits
+    vis_bits: np.ndarray           # uint8..uint64 [F, nx, ny, nz]: nearest surface voxel's bits
     depth_maps: list = field(default_factory=list)   # [F][C] float32 [H/s, W/s]
     depth_scale: int = 1
     cameras: list = field(default_factory=list)
@@ -212,6 +215,14 @@ class Volume:
             + sum(d.nbytes for fr in self.depth_maps for d in fr)
 
 
+def bits_dtype(n_cameras: int):
+    """The narrowest unsigned integer holding one bit per camera."""
+    for t in (np.uint8, np.uint16, np.uint32, np.uint64):
+        if n_cameras <= 8 * np.dtype(t).itemsize:
+            return t
+    raise ValueError(f"{n_cameras} cameras: visibility bits support at most 64")
+
+
 def auto_depth_scale(cams: list[Camera], grid: Grid) -> int:
     """Depth-map downsampling: the largest whole number of pixels that a voxel spans in
     every camera at the grid's centre (at least 1), so a depth pixel is no larger than a voxel."""
@@ -239,7 +250,8 @@ def frame_fields(occ: np.ndarray, grid: Grid, cams: list[Camera], cfg: VolumeCon
     from scipy.ndimage import distance_transform_edt
     vs = grid.voxel_size
     surf = _surface(occ)
-    d, ind = distance_transform_edt(~surf, sampling=vs, return_indices=True)
+    ind = np.empty((3,) + occ.shape, np.int32)
+    d = distance_transform_edt(~surf, sampling=vs, return_indices=True, indices=ind)
     ld = np.where(occ, d + 0.5 * vs, -(d - 0.5 * vs)).astype(np.float32)
     mesh = hull_mesh(occ, grid)
     depths = [depth_map(mesh, c, depth_scale) for c in cams]
@@ -248,7 +260,7 @@ def frame_fields(occ: np.ndarray, grid: Grid, cams: list[Camera], cfg: VolumeCon
     pts = grid.centres(sidx)
     normal = -_gradient_at(ld, sidx, vs)                                        # outward
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    dtype = np.uint32 if len(cams) <= 32 else np.uint64
+    dtype = bits_dtype(len(cams))
     bits = np.zeros(len(sidx), dtype)
     eps = cfg.visibility_eps_voxels * vs
     for j, (c, dm) in enumerate(zip(cams, depths)):
@@ -288,15 +300,19 @@ def scalp_distance(mesh, grid: Grid, centre: np.ndarray) -> np.ndarray:
     near_n = np.zeros(grid.shape + (3,), np.float32)
     near_pt[idx[:, 0], idx[:, 1], idx[:, 2]] = pts
     near_n[idx[:, 0], idx[:, 1], idx[:, 2]] = nrm
-    _, ind = distance_transform_edt(~marked, return_indices=True)
-    s = near_pt[ind[0], ind[1], ind[2]]
-    n = near_n[ind[0], ind[1], ind[2]]
-    centres = grid.origin + (np.stack(np.meshgrid(*(np.arange(k) for k in grid.shape),
-                                                  indexing="ij"), axis=-1) + 0.5) * vs
-    diff = centres - s
-    dist = np.linalg.norm(diff, axis=-1)
-    sign = np.where(np.sum(diff * n, axis=-1) >= 0, 1.0, -1.0)
-    return (sign * dist).astype(np.float32)
+    ind = np.empty((3,) + grid.shape, np.int32)
+    distance_transform_edt(~marked, return_distances=False, return_indices=True, indices=ind)
+    out = np.empty(grid.shape, np.float32)
+    ax = [np.arange(k) for k in grid.shape]
+    for i in range(grid.shape[0]):  # one slab at a time: full-grid float64 arrays are large
+        s = near_pt[ind[0, i], ind[1, i], ind[2, i]]
+        n = near_n[ind[0, i], ind[1, i], ind[2, i]]
+        yy, zz = np.meshgrid(ax[1], ax[2], indexing="ij")
+        c = grid.origin + (np.stack([np.full_like(yy, i), yy, zz], axis=-1) + 0.5) * vs
+        diff = c - s
+        sign = np.where(np.sum(diff * n, axis=-1) >= 0, 1.0, -1.0)
+        out[i] = sign * np.linalg.norm(diff, axis=-1)
+    return out
 
 
 def carve(capture: Capture, labels: np.ndarray | None = None, config: Config | None = None,
@@ -309,8 +325,7 @@ def carve(capture: Capture, labels: np.ndarray | None = None, config: Config | N
     dist = silhouette_distance(labels)                  # [C, F, H, W]
     dist = np.ascontiguousarray(dist.transpose(1, 0, 2, 3))
     grid = box_grid(capture, cfg)
-    occ = Carver(capture.cameras, grid, cfg.min_views, device,
-                 cfg.silhouette_slack)(dist).astype(bool)
+    occ = Carver(capture.cameras, grid, cfg.min_views, device, cfg.silhouette_slack)(dist)
     _check_occupancy(capture, occ, labels)
     _check_scalp_inside(capture, occ, grid, dist, cfg)
     # crop to what any frame keeps, with a margin for the fields outside the hull
@@ -319,7 +334,7 @@ def carve(capture: Capture, labels: np.ndarray | None = None, config: Config | N
     pad = int(np.ceil(cfg.outside_band / grid.voxel_size)) + 1
     lo = np.maximum(nz.min(axis=0) - pad, 0)
     hi = np.minimum(nz.max(axis=0) + 1 + pad, np.array(grid.shape))
-    occ = occ[:, lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    occ = np.ascontiguousarray(occ[:, lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]])  # frees the box
     grid = grid.crop(lo, hi)
     F = occ.shape[0]
     scale = cfg.depth_scale or auto_depth_scale(capture.cameras, grid)
