@@ -7,28 +7,11 @@
  * carve it (the paper's rig films one side). Conservative by the footprint, so thin
  * strands between voxel centres are not carved away.
  *
- * Camera record (24 floats): fx fy cx cy skew k1 k2 p1 p2 k3 R[9] t[3] width height.
+ * Cameras: records of CAM_STRIDE floats, projected by project_point (common.h).
  */
 #if !defined(NCAM) || !defined(MIN_VIEWS)
 #error "carve.cl needs -D NCAM=<cameras> -D MIN_VIEWS=<views>"
 #endif
-
-#define CAM_STRIDE 24
-
-/* Pixel coordinates (OpenCV model with distortion) and camera depth of a world point. */
-inline float3 project_point(__global const float *c, const float3 p)
-{
-    const float3 pc = (float3)(c[10] * p.x + c[11] * p.y + c[12] * p.z + c[19],
-                               c[13] * p.x + c[14] * p.y + c[15] * p.z + c[20],
-                               c[16] * p.x + c[17] * p.y + c[18] * p.z + c[21]);
-    if (pc.z <= 1e-9f) return (float3)(-1e9f, -1e9f, pc.z);
-    const float xn = pc.x / pc.z, yn = pc.y / pc.z;
-    const float r2 = xn * xn + yn * yn;
-    const float radial = 1.0f + r2 * (c[5] + r2 * (c[6] + r2 * c[9]));
-    const float xd = xn * radial + 2.0f * c[7] * xn * yn + c[8] * (r2 + 2.0f * xn * xn);
-    const float yd = yn * radial + c[7] * (r2 + 2.0f * yn * yn) + 2.0f * c[8] * xn * yn;
-    return (float3)(c[0] * xd + c[4] * yd + c[2], c[1] * yd + c[3], pc.z);
-}
 
 __kernel void carve_occupancy(__global const float *cams,      /* [NCAM, 24] */
                               __global const uchar *dist,      /* [F, NCAM, H, W] px, <= 255 */

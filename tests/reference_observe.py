@@ -1,0 +1,64 @@
+"""NumPy float64 reference of Eq. 1-2: visibility, disk averages, planes, eigenvector."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pyr_disk(levels: list[np.ndarray], u: float, v: float, rho: float) -> np.ndarray:
+    """The pyramid's disk average: level log2(rho), bilinear within, linear between levels."""
+    L = np.clip(np.log2(max(rho, 1.0)), 0, len(levels) - 1)
+    l0 = int(np.floor(L))
+    l1 = min(l0 + 1, len(levels) - 1)
+    f = L - l0
+
+    def bil(lv, s):
+        h, w = lv.shape[:2]
+        x = np.clip((u + 0.5) * s - 0.5, 0, w - 1)
+        y = np.clip((v + 0.5) * s - 0.5, 0, h - 1)
+        x0, y0 = min(int(np.floor(x)), w - 1), min(int(np.floor(y)), h - 1)
+        x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+        fx, fy = x - x0, y - y0
+        return ((lv[y0, x0] * (1 - fx) + lv[y0, x1] * fx) * (1 - fy)
+                + (lv[y1, x0] * (1 - fx) + lv[y1, x1] * fx) * fy)
+
+    return bil(levels[l0], 2.0 ** -l0) * (1 - f) + bil(levels[l1], 2.0 ** -l1) * f
+
+
+def plane_normal(cam, uv: np.ndarray, theta: float, step: float = 0.25) -> np.ndarray:
+    """Normal of the plane through the camera centre and the image line at uv, angle theta:
+    the cross product of the rays through two points of the line (distortion undone)."""
+    e = np.array([np.cos(theta), np.sin(theta)])
+    r = cam.pixel_rays(np.stack([uv - step * e, uv + step * e]))
+    n = np.cross(r[0], r[1])
+    return n / np.linalg.norm(n)
+
+
+def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
+    """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels."""
+    vis = volume.visible(P[None], frame)[0]
+    rho = abs(float(volume.ld(P[None], frame)[0]))
+    M = np.zeros((3, 3))
+    used = 0
+    for j, c in enumerate(cams):
+        if not vis[j]:
+            continue
+        uv, z = c.project(P[None], return_depth=True)
+        uv, z = uv[0], z[0]
+        if not (z > 1e-9 and c.in_image(uv[None])[0]):
+            continue
+        a = pyr_disk(pyramids[frame][j], uv[0], uv[1], max(rho * c.K[0, 0] / z, 1.0))
+        w = np.hypot(a[0], a[1])
+        if not w > 0:
+            continue
+        n = plane_normal(c, uv, 0.5 * np.arctan2(a[1], a[0]))
+        M += w * np.outer(n, n)
+        used += 1
+    if used < 2 or np.trace(M) <= 0:
+        return None, used, 0.0
+    lam, vec = np.linalg.eigh(M / np.trace(M))
+    gap = lam[1] - lam[0]
+    if gap < degeneracy:
+        return None, used, gap
+    o = vec[:, 0]
+    return (o if o @ prev >= 0 else -o), used, gap

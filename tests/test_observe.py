@@ -1,0 +1,122 @@
+"""Eq. 1-2 on the device (grow_observe in kernels/grow.cl) against the NumPy reference."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hairocl.config import GrowthConfig
+from hairocl.observe import Observer, pyramid_cells
+from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
+from hairocl.volume import Grid, Volume
+from reference_observe import observe_reference
+
+ANGLE_TOL_DEG = 0.1      # issue 5
+GAP_MARGIN = 2e-3        # sets this close to the degeneracy threshold may go either way
+
+
+def _problem(seed: int, n_cams: int, frames: int):
+    rng = np.random.default_rng(seed)
+    cams = build_rig(SynthSpec(cameras=n_cams, width=96, height=72, rig="ring"), EllipsoidHead())
+    for c in cams:
+        c.dist = np.array([rng.normal(0, 0.05), rng.normal(0, 0.02), rng.normal(0, 2e-3),
+                           rng.normal(0, 2e-3), 0.0])
+    shape = (12, 14, 10)
+    grid = Grid(EllipsoidHead().centre - 0.06 + rng.uniform(-0.005, 0.005, 3), 0.01, shape)
+    # random camera sets per voxel: empty, single cameras and larger sets all occur
+    vis = rng.integers(0, 2 ** n_cams, size=(frames,) + shape).astype(np.uint16)
+    vis[:, ::3] &= 1 << int(rng.integers(n_cams))   # single-camera slabs
+    x = np.linspace(0, 1, shape[0])[:, None, None]
+    ld = (0.02 * np.sin(6 * x + np.arange(frames)[:, None, None, None])
+          * np.ones(shape)).astype(np.float16)
+    vol = Volume(grid, np.ones((frames,) + shape, bool), ld, np.zeros(shape, np.float32), vis,
+                 [], 1, cams)
+    H, W = 72, 96
+    yy, xx = np.mgrid[0:H, 0:W]
+    theta = np.empty((frames, n_cams, H, W), np.float32)
+    conf = np.empty_like(theta)
+    for f in range(frames):
+        for j in range(n_cams):
+            a, b, ph = rng.uniform(-0.1, 0.1, 3)
+            theta[f, j] = np.mod(ph + a * xx + b * yy, np.pi)
+            conf[f, j] = 1 + 0.5 * np.sin(xx / 9 + j) * np.cos(yy / 7 + f)
+    return rng, cams, vol, theta, conf
+
+
+def _pyramids(theta, conf):
+    F, C, H, W = theta.shape
+    cells, info = pyramid_cells(theta.reshape(F * C, H, W), conf.reshape(F * C, H, W))
+    out = []
+    for f in range(F):
+        row = []
+        for j in range(C):
+            row.append([cells[o:o + w * h].reshape(h, w, 4).astype(np.float64)
+                        for o, w, h, _ in info[f * C + j]])
+        out.append(row)
+    return out
+
+
+def test_observed_orientation_matches_reference(runtime):
+    cfg = GrowthConfig()
+    for seed, n_cams, frames in [(1, 6, 2), (2, 9, 1), (3, 4, 3)]:
+        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+        obs = Observer(vol, theta, conf, cfg, runtime)
+        n = 400
+        lo = vol.grid.origin + vol.grid.voxel_size
+        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
+        P = rng.uniform(lo, hi, (n, 3))
+        fr = rng.integers(0, frames, n)
+        prev = rng.normal(size=(n, 3))
+        o, used = obs(P, fr, prev)
+        pyr = _pyramids(theta, conf)
+        checked = empties = 0
+        for i in range(n):
+            ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                                   cfg.degeneracy)
+            if abs(gap - cfg.degeneracy) < GAP_MARGIN:
+                continue
+            if ref is None:
+                empties += 1
+                assert used[i] == 0, (seed, i, ref_used)
+                continue
+            assert used[i] == ref_used
+            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
+            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+            checked += 1
+        assert checked > 100 and empties > 20, (checked, empties)
+
+
+def test_one_camera_gives_empty(runtime):
+    rng, cams, vol, theta, conf = _problem(5, 5, 1)
+    vol.vis_bits[:] = 1 << 2
+    obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
+    P = vol.grid.centres(np.argwhere(np.ones(vol.grid.shape, bool))[:200])
+    o, used = obs(P, np.zeros(200, int), np.tile([0, 0, -1.0], (200, 1)))
+    assert np.all(used == 0) and np.all(o == 0)
+
+
+def test_two_cameras_on_a_known_line(runtime):
+    """Two views of a straight 3D line: o is the line's direction, signed like the previous."""
+    rng, cams, vol, theta, conf = _problem(7, 4, 1)
+    P = vol.grid.centres(np.array([[6, 7, 5]]))[0]
+    true = np.array([0.3, -0.5, 0.8])
+    true /= np.linalg.norm(true)
+    for j, c in enumerate(cams):  # paint each camera's projected line angle everywhere
+        a, b = c.project(np.stack([P - 1e-3 * true, P + 1e-3 * true]))
+        theta[0, j] = np.mod(np.arctan2(b[1] - a[1], b[0] - a[0]), np.pi)
+        conf[0, j] = 1.0
+    vol.vis_bits[:] = 0b0011  # cameras 90 deg apart (opposite ones share a plane)
+    obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
+    o, used = obs(P[None], np.zeros(1, int), -true[None])
+    assert used[0] == 2
+    assert np.degrees(np.arccos(np.clip(-o[0] @ true, -1, 1))) < 0.2
+
+
+def test_opposite_cameras_are_degenerate(runtime):
+    """Two cameras facing each other see one plane (it holds the baseline): o is empty."""
+    rng, cams, vol, theta, conf = _problem(7, 4, 1)
+    P = vol.grid.centres(np.array([[6, 7, 5]]))[0]
+    vol.vis_bits[:] = 0b0101  # cameras 0 and 2 of a four-camera ring
+    conf[:] = 1.0
+    obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
+    o, used = obs(P[None], np.zeros(1, int), np.array([[0, 0, 1.0]]))
+    assert used[0] == 0
