@@ -112,9 +112,14 @@ def test_two_cameras_on_a_known_line(runtime):
 
 
 def test_opposite_cameras_are_degenerate(runtime):
-    """Two cameras facing each other see one plane (it holds the baseline): o is empty."""
+    """Two cameras facing each other, seeing one 3D line: both planes hold the baseline and
+    the line, so they coincide and o is empty."""
     rng, cams, vol, theta, conf = _problem(7, 4, 1)
     P = vol.grid.centres(np.array([[6, 7, 5]]))[0]
+    line = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    for j, c in enumerate(cams):
+        a, b = c.project(np.stack([P - 1e-3 * line, P + 1e-3 * line]))
+        theta[0, j] = np.mod(np.arctan2(b[1] - a[1], b[0] - a[0]), np.pi)
     vol.vis_bits[:] = 0b0101  # cameras 0 and 2 of a four-camera ring
     conf[:] = 1.0
     obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
