@@ -90,14 +90,19 @@ class OrientationMaps:
 
 
 def _as_images(images) -> np.ndarray:
-    """[N, H, W] grey or [N, H, W, C] colour (uint8, uint16 or float) as float32 luminance."""
-    arr = images if isinstance(images, np.ndarray) else np.stack([np.asarray(i) for i in images])
-    if arr.ndim == 2:
-        arr = arr[None]
-    if arr.ndim not in (3, 4):
-        raise ValueError(f"images must be [N, H, W] or [N, H, W, C], got shape {arr.shape}")
-    out = np.stack([to_gray_float(a) for a in arr])
-    return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+    """[N, H, W] grey or [N, H, W, C] colour (uint8, uint16 or float), or a list of images
+    of one size in any of those forms, as float32 luminance [N, H, W]."""
+    if isinstance(images, np.ndarray):
+        arr = images[None] if images.ndim == 2 else images
+        if arr.ndim not in (3, 4):
+            raise ValueError(f"images must be [N, H, W] or [N, H, W, C], got shape {arr.shape}")
+        items = list(arr)
+    else:
+        items = [np.asarray(i) for i in images]
+    grey = [to_gray_float(i) for i in items]
+    if len({g.shape for g in grey}) > 1:
+        raise ValueError(f"images differ in size: {sorted({g.shape for g in grey})}")
+    return np.nan_to_num(np.stack(grey), nan=0.0, posinf=0.0, neginf=0.0)
 
 
 class OrientationBank:

@@ -54,3 +54,32 @@ def test_maps_cli_writes_exr_and_masks(tmp_path):
     assert m.shape == (72, 96) and set(np.unique(m)) <= {0, 1, 2}
     assert np.all(ch["confidence"][m != 2] == 0) and ch["confidence"].max() > 0
     assert np.all((ch["theta"] >= 0) & (ch["theta"] < np.pi))
+
+
+def test_image_formats_are_accepted(capture_copy, tmp_path):
+    """Grey, RGBA 16-bit and float EXR views in one capture: maps are finite everywhere."""
+    import cv2
+    from hairocl.io import write_exr
+    from hairocl.maps import write_maps
+    cap = hairocl.load_capture(capture_copy)
+    for k in range(cap.n_frames):
+        src = capture_copy / "images"
+        rgb = cap.image(0, k)
+        (src / "cam00" / f"{k:06d}.png").unlink()
+        cv2.imwrite(str(src / "cam00" / f"{k:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        rgba16 = np.concatenate([cap.image(1, k), np.full(rgb.shape[:2] + (1,), 255, np.uint8)],
+                                axis=-1).astype(np.uint16) * 257
+        cv2.imwrite(str(src / "cam01" / f"{k:06d}.png"), cv2.cvtColor(rgba16, cv2.COLOR_RGBA2BGRA))
+        f = cap.image(2, k).astype(np.float32) / 255
+        (src / "cam02" / f"{k:06d}.png").unlink()
+        write_exr(src / "cam02" / f"{k:06d}.exr", {"R": f[..., 0], "G": f[..., 1], "B": f[..., 2]})
+    cap2 = hairocl.load_capture(capture_copy)
+    assert cap2.image(0, 0).ndim == 2 and cap2.image(1, 0).dtype == np.uint16
+    assert cap2.image(2, 0).dtype == np.float32
+    cfg = hairocl.Config().with_overrides(["orientation.angles=16"])
+    write_maps(cap2, tmp_path / "out", cfg, "portable", progress=False)
+    from hairocl.io import read_exr
+    for cam in ("cam00", "cam01", "cam02"):
+        ch = read_exr(tmp_path / "out" / "maps" / cam / "000001.exr")
+        assert all(np.all(np.isfinite(v)) for v in ch.values())
+        assert ch["confidence"].max() > 0
