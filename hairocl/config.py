@@ -89,6 +89,9 @@ class RootsConfig:
     scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up")
     face_exclusion: float = _p(60.0, "deg", "no roots within this angle of the face direction, "
                                             "below the brow")
+    initial: str = _p("observed", "-", "d0 from the observed orientation at the root where there "
+                                       "is one ('observed', ALGORITHM.md) or the paper's "
+                                       "heuristic alone ('heuristic')")
     brow_elevation: float = _p(20.0, "deg", "the brow: elevation above the horizontal through "
                                             "the scalp centre (ALGORITHM.md leaves it unnamed)")
 

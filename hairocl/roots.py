@@ -3,8 +3,9 @@
 Saff-Kuijlaars directions from a centre inside the scalp; a ray along each meets the
 scalp mesh (embree) at a candidate root. It is kept inside the scalp region and where
 the hair mask of its most fronto-parallel camera (the one facing it most squarely) says
-hair in frame 0. The initial direction is the paper's heuristic about the capture's up
-axis; roots are fixed to the scalp and taken from frame 0.
+hair in frame 0. The initial direction is the observed orientation at the root (Eq. 1-2)
+where there is one, signed like the paper's heuristic and kept out of the scalp; else the
+heuristic about the capture's up axis. Roots are fixed to the scalp, taken from frame 0.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ class Roots:
     normals: np.ndarray      # [R, 3] unit, outward
     sphere: np.ndarray       # [R, 3] the Saff-Kuijlaars direction of each root
     camera: np.ndarray       # [R] the fronto-parallel camera that said "hair"
+    observed: np.ndarray     # [R] bool: the direction came from Eq. 1-2, not the heuristic
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -87,9 +89,40 @@ def heuristic_directions(sphere: np.ndarray, up: np.ndarray, face: np.ndarray | 
     return np.where((z < 0)[:, None], -up[None, :], d)
 
 
+def observed_directions(capture: Capture, volume, positions: np.ndarray, normals: np.ndarray,
+                        heuristic: np.ndarray, labels: np.ndarray, config: Config | None,
+                        device=None, maps=None) -> tuple[np.ndarray, np.ndarray]:
+    """d0 from the observed orientation at each root where it exists: signed like the
+    heuristic, projected onto the scalp's tangent plane where it would point inwards.
+    Returns directions and whether each came from observation."""
+    from .observe import Observer
+    from .orientation import OrientationBank
+    config = config or Config()
+    if maps is None:
+        bank = OrientationBank(config.orientation, device)
+        m = bank([capture.image(j, 0) for j in range(capture.n_cameras)], labels[:, 0])
+        theta, conf = m.theta[None], m.confidence[None]
+    else:
+        theta, conf = maps
+    obs = Observer(volume, theta, conf, config.growth, device)
+    o, used = obs(positions, np.zeros(len(positions), np.int32), heuristic)
+    ok = used >= 2
+    inward = np.sum(o * normals, axis=1) < 0
+    proj = o - np.sum(o * normals, axis=1, keepdims=True) * normals
+    pn = np.linalg.norm(proj, axis=1, keepdims=True)
+    o = np.where((inward & ok)[:, None], proj / np.maximum(pn, 1e-12), o)
+    ok &= ~(inward & (pn[:, 0] < 1e-6))
+    return np.where(ok[:, None], o, heuristic), ok
+
+
 def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
-          config: Config | None = None) -> Roots:
-    """Roots on the scalp where frame 0's hair masks say hair (see module docstring)."""
+          config: Config | None = None, device=None, maps=None) -> Roots:
+    """Roots on the scalp where frame 0's hair masks say hair (see module docstring).
+
+    With a ``volume``, initial directions come from the observed orientation at the root
+    (frame 0's orientation maps, computed on ``device`` unless ``maps`` = (theta,
+    confidence) [1, C, H, W] is given); without one, from the paper's heuristic.
+    """
     from .segment import segment
     cfg = (config or Config()).roots
     if labels is None:
@@ -133,5 +166,12 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         hair[sel] = labels[j, 0][px[:, 1], px[:, 0]] == HAIR
     keep &= hair
     sp = sphere[ray_idx][keep]
-    return Roots(locs[keep], heuristic_directions(sp, up, capture.face), normals[keep], sp,
-                 cam_of[keep])
+    pos, nrm = locs[keep], normals[keep]
+    dirs = heuristic_directions(sp, up, capture.face)
+    observed = np.zeros(len(pos), bool)
+    if cfg.initial not in ("observed", "heuristic"):
+        raise ValueError(f"roots.initial = '{cfg.initial}': expected 'observed' or 'heuristic'")
+    if volume is not None and len(pos) and cfg.initial == "observed":
+        dirs, observed = observed_directions(capture, volume, pos, nrm, dirs, labels, config,
+                                             device, maps)
+    return Roots(pos, dirs, nrm, sp, cam_of[keep], observed)

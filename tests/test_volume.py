@@ -147,6 +147,32 @@ def test_roots_on_scalp_near_true_roots(tmp_path):
     assert np.all(r.directions @ cap.up <= 1e-9)
 
 
+def test_observed_root_directions(small_volume, small_capture_dir):
+    cap, vol = small_volume
+    labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)]
+                       for j in range(cap.n_cameras)])
+    r = roots(cap, vol, labels, device="portable")
+    assert r.observed.mean() > 0.3
+    assert np.allclose(np.linalg.norm(r.directions, axis=1), 1.0, atol=1e-5)
+    # observed starts never point into the scalp
+    assert np.all(np.sum(r.directions * r.normals, axis=1)[r.observed] >= -1e-5)
+    h = roots(cap, vol, labels, Config().with_overrides(["roots.initial=heuristic"]))
+    assert not h.observed.any() and np.array_equal(h.positions, r.positions)
+
+
+def test_scalp_outside_the_hull_is_refused(small_volume):
+    cap, _ = small_volume
+    labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)]
+                       for j in range(cap.n_cameras)])
+    # camera cam01 sees only hair hanging below the head in frame 0: it cuts the scalp away
+    lab = labels[1, 0]
+    rows = np.nonzero((lab > 0).any(axis=1))[0]
+    lab[: rows.min() + int(0.7 * (rows.max() - rows.min()))] = 0
+    with pytest.raises(CaptureError, match=r"frame 0: only \d+% of the scalp lies inside the "
+                                           r"visual hull; camera 'cam01' cuts"):
+        carve(cap, labels)
+
+
 def test_saff_kuijlaars_spread():
     from scipy.spatial import cKDTree
     p = saff_kuijlaars(2000)
