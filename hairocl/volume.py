@@ -183,17 +183,26 @@ class Volume:
         from scipy.ndimage import map_coordinates
         c = self.grid.to_index(points).reshape(-1, 3)
         cc = np.clip(c, 0, np.array(self.grid.shape) - 1)
-        out = map_coordinates(field_.astype(np.float32), cc.T, order=1, mode="nearest")
+        out = map_coordinates(field_, cc.T, order=1, mode="nearest")
         beyond = np.linalg.norm(c - cc, axis=1) * self.voxel_size
         return out + outward * beyond
 
+    def _ld32(self, frame: int) -> np.ndarray:
+        """Frame's ld as float32 (the half field widened once, then cached)."""
+        cache = self.__dict__.setdefault("_ld_cache", {})
+        if frame not in cache:
+            cache.clear()  # one frame at a time: a whole capture's worth would be large
+            cache[frame] = self.ld_field[frame].astype(np.float32)
+        return cache[frame]
+
     def ld(self, points: np.ndarray, frame: int) -> np.ndarray:
         """Signed distance to the hull surface (m, + inside), trilinear."""
-        return self._sample(self.ld_field[frame], points, -1.0).reshape(np.shape(points)[:-1])
+        return self._sample(self._ld32(frame), points, -1.0).reshape(np.shape(points)[:-1])
 
     def lh(self, points: np.ndarray) -> np.ndarray:
         """Signed distance to the scalp (m, + outside the head), trilinear."""
-        return self._sample(self.lh_field, points, 1.0).reshape(np.shape(points)[:-1])
+        return self._sample(np.asarray(self.lh_field, np.float32), points,
+                            1.0).reshape(np.shape(points)[:-1])
 
     def gradient(self, which: str, points: np.ndarray, frame: int = 0) -> np.ndarray:
         """Gradient [..., 3] of ld (which='ld') or lh by central differences of the trilinear field."""

@@ -1,0 +1,119 @@
+"""Temporally consistent growth (paper §3.3, Eq. 3-9): the batched segment step on the device.
+
+``SegmentStep`` compiles the step for one frame count and configuration (every constant
+of the energy is a build define) and solves, for many hairs at once, the directions d_k of
+their next segment in every frame. The growth loop over segments builds on it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+
+from .config import GrowthConfig
+from .device import Runtime, get_runtime
+from .observe import GRID_T
+from .volume import Volume
+
+NROW = 14  # residual rows per frame (kernels/grow.cl)
+
+
+def initial_directions(o: np.ndarray, has_o: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """Eq. 9 per hair: o_k where it exists, else the previous frame's start, else d_k^{l-1}.
+
+    o, previous: [H, F, 3]; has_o: [H, F] bool.
+    """
+    out = np.empty_like(previous)
+    for k in range(o.shape[1]):
+        fallback = out[:, k - 1] if k > 0 else previous[:, k]
+        out[:, k] = np.where(has_o[:, k, None], o[:, k], fallback)
+    return out
+
+
+def _grid(volume: Volume) -> np.ndarray:
+    g = np.zeros((), GRID_T)
+    g["ox"], g["oy"], g["oz"] = volume.grid.origin
+    g["voxel"] = volume.grid.voxel_size
+    g["nx"], g["ny"], g["nz"] = volume.grid.shape
+    return g
+
+
+def _f4(a: np.ndarray) -> np.ndarray:
+    out = np.zeros(a.shape[:-1] + (4,), np.float32)
+    out[..., :a.shape[-1]] = a
+    return np.ascontiguousarray(out)
+
+
+class SegmentStep:
+    """The joint LM solve of one new segment per hair over all frames (kernel grow_step)."""
+
+    def __init__(self, volume: Volume, frames: int, config: GrowthConfig | None = None,
+                 device: str | int | Runtime | None = None, frame_ids=None):
+        self.rt = get_runtime(device)
+        self.cfg = cfg = config or GrowthConfig()
+        if cfg.distance not in ("chord", "paper"):
+            raise ValueError(f"growth.distance = '{cfg.distance}': expected 'chord' or 'paper'")
+        if not cfg.a2 > cfg.a1 or not cfg.b2 > cfg.b1:
+            raise ValueError("growth ramps need a2 > a1 and b2 > b1")
+        self.frames = int(frames)
+        defines = {"NCAM": max(1, len(volume.cameras)), "VIS_T": "uchar", "DEGENERACY": 0.0,
+                   "LEVELS": 1, "NF": self.frames, "DIST_PAPER": int(cfg.distance == "paper"),
+                   "ALPHA1": float(cfg.alpha1), "ALPHA2": float(cfg.alpha2),
+                   "ALPHA3": float(cfg.alpha3), "ALPHA4": float(cfg.alpha4),
+                   "LS": float(cfg.segment_length), "R0": float(cfg.r0),
+                   "RA1": float(cfg.a1), "RA2": float(cfg.a2), "RB1": float(cfg.b1),
+                   "RB2": float(cfg.b2), "WMIN": float(cfg.w_min), "WSCALE": float(cfg.w_scale),
+                   "MAXIT": int(cfg.max_iterations), "TOL": float(cfg.tolerance),
+                   "LAMBDA0": float(cfg.damping)}
+        self.k_step = self.rt.kernel("grow", "grow_step", defines)
+        self.k_lin = self.rt.kernel("grow", "grow_linearize", defines)
+        self.grid = _grid(volume)
+        self.d_ld = self.rt.to_device(volume.ld_field.astype(np.float16), "ld")
+        self.d_lh = self.rt.to_device(volume.lh_field.astype(np.float32), "lh")
+        ids = np.arange(self.frames) if frame_ids is None else np.asarray(frame_ids)
+        self.d_ids = self.rt.to_device(ids.astype(np.int32), "frame ids")
+
+    def _inputs(self, P, previous, o, has_o, grown, segment):
+        H = len(P)
+        obs = _f4(o)
+        obs[..., 3] = np.asarray(has_o, np.float32)
+        rt = self.rt
+        return (rt.to_device(_f4(P), "tips"), rt.to_device(_f4(previous), "previous"),
+                rt.to_device(obs, "observed"), H,
+                rt.to_device(np.asarray(grown, np.float32), "grown"),
+                rt.to_device(np.asarray(segment, np.int32), "segment"))
+
+    def __call__(self, P, previous, o, has_o, grown, segment, init=None):
+        """New directions [H, F, 3], final energies [H], iterations [H].
+
+        P (tips), previous (d^{l-1}), o: [H, F, 3]; has_o [H, F]; grown (length so far, m)
+        and segment (l) per hair; init defaults to Eq. 9.
+        """
+        if init is None:
+            init = initial_directions(o, np.asarray(has_o, bool), previous)
+        dP, dprev, dobs, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown, segment)
+        rt = self.rt
+        dirs = np.empty((H, self.frames, 4), np.float32)
+        energy = np.empty(H, np.float32)
+        iters = np.empty(H, np.int32)
+        d_dirs, d_e, d_it = rt.empty(dirs.nbytes), rt.empty(energy.nbytes), rt.empty(iters.nbytes)
+        self.k_step(rt.queue, (max(H, 1),), None, dP, dprev, dobs,
+                    rt.to_device(_f4(init), "initial directions"), dgrown, dseg, np.int32(H),
+                    self.d_ld, self.d_lh, self.grid, self.d_ids, d_dirs, d_e, d_it)
+        for host, dev in ((dirs, d_dirs), (energy, d_e), (iters, d_it)):
+            cl.enqueue_copy(rt.queue, host, dev)
+        return dirs[..., :3], energy, iters
+
+    def linearize(self, P, previous, o, has_o, grown, segment, dirs):
+        """Residuals [H, F, NROW], Jacobians [H, F, NROW, 4] and tangent bases [H, F, 2, 3]."""
+        dP, dprev, dobs, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown, segment)
+        rt = self.rt
+        rows = np.empty((H, self.frames, NROW, 5), np.float32)
+        basis = np.empty((H, self.frames, 2, 4), np.float32)
+        d_rows, d_basis = rt.empty(rows.nbytes), rt.empty(basis.nbytes)
+        self.k_lin(rt.queue, (max(H, 1),), None, dP, dprev, dobs,
+                   rt.to_device(_f4(dirs), "directions"), dgrown, dseg, np.int32(H),
+                   self.d_ld, self.d_lh, self.grid, self.d_ids, d_rows, d_basis)
+        cl.enqueue_copy(rt.queue, rows, d_rows)
+        cl.enqueue_copy(rt.queue, basis, d_basis)
+        return rows[..., 0], rows[..., 1:], basis[..., :3]

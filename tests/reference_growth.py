@@ -1,0 +1,73 @@
+"""NumPy/SciPy reference of one segment step: the same residuals (float64), solved by
+scipy.optimize.least_squares(method='lm') over two tangent-plane parameters per frame."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+
+def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None):
+    """All residual rows of one hair (F frames), in the kernel's order per frame."""
+    F = len(d)
+    ids = np.arange(F) if frame_ids is None else frame_ids
+    W = cfg.w_min + (1 - cfg.w_min) * np.exp(-grown / cfg.w_scale)
+    out = []
+    for k in range(F):
+        r = np.zeros(14)
+        if has_o[k]:
+            if cfg.distance == "paper":
+                r[0] = 1 - d[k] @ o[k]
+            else:
+                r[0:3] = d[k] - o[k]
+        if k > 0:
+            cs = np.sqrt(cfg.alpha1 * W)
+            if cfg.distance == "paper":
+                r[3] = cs * (1 - d[k] @ d[k - 1])
+            else:
+                r[3:6] = cs * (d[k] - d[k - 1])
+            r[6:9] = np.sqrt(cfg.alpha2) * ((d[k] - prev[k]) - (d[k - 1] - prev[k - 1]))
+        if segment >= 2:  # |r[9:12]|^2 = alpha3 (R0 theta / Ls)^4, as a vector (see grow.cl)
+            w = d[k] - (d[k] @ prev[k]) * prev[k]
+            sn = np.linalg.norm(w)
+            th = np.arctan2(sn, d[k] @ prev[k])
+            if sn > 1e-12:
+                r[9:12] = np.sqrt(cfg.alpha3) * (cfg.r0 * th / cfg.segment_length) ** 2 * w / sn
+        x = P[k] + cfg.segment_length * d[k]
+        ld = float(volume.ld(x[None], ids[k])[0])
+        lh = float(volume.lh(x[None])[0])
+        r[12] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.a2 - ld) / (cfg.a2 - cfg.a1))
+        r[13] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.b2 - lh) / (cfg.b2 - cfg.b1))
+        out.append(r)
+    return np.concatenate(out)
+
+
+def energy(d, *args, **kw) -> float:
+    r = residuals(d, *args, **kw)
+    return float(r @ r)
+
+
+def basis(d0):
+    """A tangent basis at each unit direction (any one will do for the reference)."""
+    a = np.where(np.abs(d0[:, 2:3]) < 0.9, [[0, 0, 1.0]], [[1.0, 0, 0]])
+    e1 = np.cross(d0, a)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(d0, e1)
+
+
+def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg):
+    """Directions [F, 3] minimizing the energy from init, by SciPy's LM."""
+    d0 = init / np.linalg.norm(init, axis=1, keepdims=True)
+    e1, e2 = basis(d0)
+
+    def dirs(x):
+        ab = x.reshape(-1, 2)
+        d = d0 + ab[:, :1] * e1 + ab[:, 1:] * e2
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def f(x):
+        return residuals(dirs(x), P, prev, o, has_o, grown, segment, volume, cfg)
+
+    sol = least_squares(f, np.zeros(2 * len(d0)), method="lm", xtol=1e-12, ftol=1e-12,
+                        gtol=1e-12, max_nfev=4000)
+    return dirs(sol.x)

@@ -1,0 +1,110 @@
+"""The LM segment step (grow_step, grow_linearize in kernels/grow.cl) against SciPy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hairocl.config import GrowthConfig
+from hairocl.growth import SegmentStep, initial_directions
+from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
+from hairocl.volume import Grid, Volume
+from reference_growth import energy, solve_reference
+
+ENERGY_RTOL, ENERGY_ATOL = 1e-3, 1e-6   # issue 5: E_kernel <= E_ref (1 + 1e-3) + 1e-6
+JAC_RTOL = 2e-2                          # float32 central differences, h = 1e-3 rad
+
+
+def _fields(rng, F, shape=(24, 24, 24), voxel=1.5e-3):
+    """Smooth random ld (per frame) and lh on a grid around the origin, a few mm in range."""
+    origin = -voxel * np.array(shape) / 2
+    grid = Grid(origin, voxel, shape)
+    c = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), -1) * voxel
+    ld = np.empty((F,) + shape, np.float16)
+    for k in range(F):
+        w = rng.normal(size=3) * 60
+        ld[k] = 0.004 + 0.004 * np.sin(c @ w + rng.uniform(0, 6))
+    lh = (0.003 + 0.003 * np.cos(c @ (rng.normal(size=3) * 50))).astype(np.float32)
+    cams = build_rig(SynthSpec(cameras=2), EllipsoidHead())
+    return Volume(grid, np.ones((F,) + shape, bool), ld, lh, np.zeros((F,) + shape, np.uint8),
+                  [], 1, cams)
+
+
+def _problem(rng, H, F):
+    P = rng.normal(0, 0.002, (H, F, 3))
+    base = rng.normal(size=(H, 1, 3))
+    prev = base + rng.normal(0, 0.15, (H, F, 3))
+    prev /= np.linalg.norm(prev, axis=-1, keepdims=True)
+    o = prev + rng.normal(0, 0.4, (H, F, 3))
+    o /= np.linalg.norm(o, axis=-1, keepdims=True)
+    has_o = rng.random((H, F)) < 0.8
+    grown = rng.uniform(0, 0.1, H)
+    segment = rng.integers(1, 40, H)
+    return P, prev, o, has_o, grown, segment
+
+
+@pytest.mark.parametrize("distance", ["chord", "paper"])
+def test_jacobian_matches_finite_differences(runtime, distance):
+    rng = np.random.default_rng(11)
+    F, H = 5, 40
+    vol = _fields(rng, F)
+    cfg = GrowthConfig(distance=distance)
+    step = SegmentStep(vol, F, cfg, runtime)
+    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    segment[:] = 5
+    d = prev + rng.normal(0, 0.2, prev.shape)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    r, J, basis = step.linearize(P, prev, o, has_o, grown, segment, d)
+    h = 1e-3
+    checked = 0
+    for k in range(F):
+        for c in range(2):
+            dp, dm = d.copy(), d.copy()
+            e = basis[:, k, c]
+            dp[:, k] = (d[:, k] + h * e) / np.linalg.norm(d[:, k] + h * e, axis=-1, keepdims=True)
+            dm[:, k] = (d[:, k] - h * e) / np.linalg.norm(d[:, k] - h * e, axis=-1, keepdims=True)
+            rp = step.linearize(P, prev, o, has_o, grown, segment, dp)[0]
+            rm = step.linearize(P, prev, o, has_o, grown, segment, dm)[0]
+            fd = (rp - rm) / (2 * h)                       # [H, F, NROW]
+            # frame k's rows depend on d_k through columns 2, 3; frame k+1's through 0, 1
+            for kk, col in ((k, 2 + c), (k + 1, c)):
+                if kk >= F:
+                    continue
+                got, want = J[:, kk, :, col], fd[:, kk]
+                # the ramps have a kink at zero: skip rows within a step of it
+                smooth = np.ones_like(got, bool)
+                smooth[:, 12:] = (np.abs(rp[:, kk, 12:]) > 1e-4) == (np.abs(rm[:, kk, 12:]) > 1e-4)
+                err = np.abs(got - want)[smooth]
+                scale = np.maximum(np.abs(want[smooth]), 1.0)
+                assert np.all(err <= JAC_RTOL * scale), (k, c, kk, err.max())
+                checked += smooth.sum()
+    assert checked > 1000
+
+
+@pytest.mark.parametrize("F", [1, 2, 5, 12])
+def test_energy_no_worse_than_scipy(runtime, F):
+    rng = np.random.default_rng(100 + F)
+    H = 12 if F < 12 else 6
+    vol = _fields(rng, F)
+    cfg = GrowthConfig(max_iterations=60, tolerance=1e-9)
+    step = SegmentStep(vol, F, cfg, runtime)
+    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    init = initial_directions(o, has_o, prev)
+    d, E_kernel, iters = step(P, prev, o, has_o, grown, segment)
+    for i in range(H):
+        args = (P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol, cfg)
+        e_k = energy(d[i].astype(np.float64), *args)
+        ref = solve_reference(init[i], *args)
+        e_r = energy(ref, *args)
+        assert np.isclose(e_k, E_kernel[i], rtol=1e-3, atol=1e-5), (e_k, E_kernel[i])
+        assert e_k <= e_r * (1 + ENERGY_RTOL) + ENERGY_ATOL, (F, i, e_k, e_r, iters[i])
+    assert np.allclose(np.linalg.norm(d, axis=-1), 1, atol=1e-5)
+
+
+def test_initial_directions_follow_eq9():
+    o = np.array([[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]])
+    prev = np.array([[[0, 0, -1.0]] * 3])
+    has = np.array([[False, True, False]])
+    init = initial_directions(o, has, prev)
+    assert np.allclose(init[0, 0], prev[0, 0]) and np.allclose(init[0, 1], o[0, 1])
+    assert np.allclose(init[0, 2], o[0, 1])   # carried from k - 1
