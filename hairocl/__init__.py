@@ -16,6 +16,9 @@ from .pyramid import build_pyramid
 from .segment import segment
 from .volume import Volume, carve
 from .roots import Roots, roots
+from .strands import Strands, load_strands
+from .reconstruct import reconstruct
+from .evaluate import evaluate
 
 __version__ = "0.1.0"
 
@@ -24,5 +27,5 @@ __all__ = [
     "choose_device", "get_runtime", "list_devices", "load_capture", "read_cameras_json",
     "read_colmap", "read_opencv_yaml", "synth", "__version__",
     "OrientationMaps", "orientation_maps", "build_pyramid", "segment", "Volume", "carve",
-    "Roots", "roots",
+    "Roots", "roots", "Strands", "load_strands", "reconstruct", "evaluate",
 ]

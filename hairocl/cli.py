@@ -140,5 +140,60 @@ def maps(capture: Path, out: Path, config_path, overrides, device) -> None:
     click.echo(f"maps written to {out}/maps and {out}/masks in {time.perf_counter() - t0:.1f} s")
 
 
+@main.command()
+@click.argument("capture", type=click.Path(path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--config", "config_path", type=click.Path(path_type=Path), help="TOML parameters.")
+@click.option("--set", "overrides", multiple=True, help="section.key=value, repeatable.")
+@click.option("--device", help="OpenCL device: index or name substring (see hairocl devices).")
+def reconstruct(capture: Path, out: Path, config_path, overrides, device) -> None:
+    """Reconstruct animated strands of CAPTURE into OUT (strands.npz, report.json, config.toml)."""
+    import time
+    from .capture import load_capture
+    from .config import Config, ConfigError
+    from .reconstruct import reconstruct as run
+    try:
+        cfg = Config.load(config_path).with_overrides(list(overrides))
+        cap = load_capture(capture)
+    except (CaptureError, ConfigError) as exc:
+        _fail(str(exc))
+    t0 = time.perf_counter()
+    try:
+        strands = run(cap, cfg, device)
+    except CaptureError as exc:
+        _fail(str(exc))
+    strands.save(out)
+    cfg.save(out / "config.toml")
+    rep = strands.report
+    click.echo(f"{rep['hairs_kept']} hairs ({rep['hairs_removed_noise']} removed as noisy) over "
+               f"{cap.n_frames} frames in {time.perf_counter() - t0:.1f} s -> {out}/strands.npz")
+
+
+@main.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("capture", type=click.Path(path_type=Path))
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Also write the measures here.")
+def evaluate(out: Path, capture: Path, json_path) -> None:
+    """Measure the strands in OUT against CAPTURE's ground truth (DESIGN.md, Accuracy)."""
+    import json
+    from .capture import load_capture
+    from .evaluate import evaluate as measure
+    from .strands import load_strands
+    try:
+        cap = load_capture(capture)
+    except CaptureError as exc:
+        _fail(str(exc))
+    if not (out / "strands.npz").is_file():
+        _fail(f"{out / 'strands.npz'}: file is missing (run hairocl reconstruct first)")
+    try:
+        res = measure(load_strands(out), cap)
+    except ValueError as exc:
+        _fail(str(exc))
+    for k, v in res.items():
+        click.echo(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
+    if json_path:
+        Path(json_path).write_text(json.dumps(res, indent=1) + "\n")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -83,8 +83,9 @@ class SegmentStep:
                 rt.to_device(np.asarray(grown, np.float32), "grown"),
                 rt.to_device(np.asarray(segment, np.int32), "segment"))
 
-    def __call__(self, P, previous, o, has_o, grown, segment, init=None):
-        """New directions [H, F, 3], final energies [H], iterations [H].
+    def __call__(self, P, previous, o, has_o, grown, segment, init=None, with_ld=False):
+        """New directions [H, F, 3], final energies [H], iterations [H] (and, with_ld,
+        ld at the new tips P + Ls d [H, F], for the stop rule).
 
         P (tips), previous (d^{l-1}), o: [H, F, 3]; has_o [H, F]; grown (length so far, m)
         and segment (l) per hair; init defaults to Eq. 9.
@@ -96,12 +97,16 @@ class SegmentStep:
         dirs = np.empty((H, self.frames, 4), np.float32)
         energy = np.empty(H, np.float32)
         iters = np.empty(H, np.int32)
+        ld_new = np.empty((H, self.frames), np.float32)
         d_dirs, d_e, d_it = rt.empty(dirs.nbytes), rt.empty(energy.nbytes), rt.empty(iters.nbytes)
+        d_ldn = rt.empty(ld_new.nbytes)
         self.k_step(rt.queue, (max(H, 1),), None, dP, dprev, dobs,
                     rt.to_device(_f4(init), "initial directions"), dgrown, dseg, np.int32(H),
-                    self.d_ld, self.d_lh, self.grid, self.d_ids, d_dirs, d_e, d_it)
-        for host, dev in ((dirs, d_dirs), (energy, d_e), (iters, d_it)):
+                    self.d_ld, self.d_lh, self.grid, self.d_ids, d_dirs, d_e, d_it, d_ldn)
+        for host, dev in ((dirs, d_dirs), (energy, d_e), (iters, d_it), (ld_new, d_ldn)):
             cl.enqueue_copy(rt.queue, host, dev)
+        if with_ld:
+            return dirs[..., :3], energy, iters, ld_new
         return dirs[..., :3], energy, iters
 
     def linearize(self, P, previous, o, has_o, grown, segment, dirs):

@@ -191,7 +191,8 @@ class Volume:
         """Frame's ld as float32 (the half field widened once, then cached)."""
         cache = self.__dict__.setdefault("_ld_cache", {})
         if frame not in cache:
-            cache.clear()  # one frame at a time: a whole capture's worth would be large
+            if len(cache) >= 4:  # a few frames at a time: a whole capture's worth is large
+                cache.pop(next(iter(cache)))
             cache[frame] = self.ld_field[frame].astype(np.float32)
         return cache[frame]
 

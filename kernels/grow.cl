@@ -327,7 +327,8 @@ __kernel void grow_step(__global const float4 *P, __global const float4 *prev,
                         __global const int *frame_ids,
                         __global float4 *dirs_out,   /* [n, NF] new unit directions */
                         __global float *energy_out,  /* [n] final energy */
-                        __global int *iters_out)     /* [n] LM iterations taken */
+                        __global int *iters_out,     /* [n] LM iterations taken */
+                        __global float *ld_out)      /* [n, NF] ld at the new tips */
 {
     const int h = get_global_id(0);
     if (h >= n) return;
@@ -431,7 +432,10 @@ __kernel void grow_step(__global const float4 *P, __global const float4 *prev,
         E = Enew;
         if (dec <= (float)TOL * fmax(E + dec, 1e-12f)) break;
     }
-    for (int k = 0; k < NF; ++k) dirs_out[h * NF + k] = (float4)(d[k], 0.0f);
+    for (int k = 0; k < NF; ++k) {
+        dirs_out[h * NF + k] = (float4)(d[k], 0.0f);
+        ld_out[h * NF + k] = field_at(ldg, 0, g, frame_ids[k], in[k].P + (float)LS * d[k], -1.0f).w;
+    }
     energy_out[h] = E;
     iters_out[h] = it;
 }

@@ -1,0 +1,104 @@
+"""End to end on the small preset: the result contract, the noise measure, the CLI.
+
+The accuracy targets of issue 5 (precision >= 0.6 at (3 mm, 30 deg), length ratio 0.7-1.3)
+are not met yet and are measured by `hairocl evaluate`, not asserted here; this file
+checks that the pipeline runs and that its output keeps the contract.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import hairocl
+from hairocl.strands import noise_measure, noise_threshold
+from hairocl.config import NoiseConfig
+
+FAST = ["roots.count=600", "growth.max_length=0.06"]
+
+
+@pytest.fixture(scope="module")
+def result(small_capture_dir):
+    cap = hairocl.load_capture(small_capture_dir)
+    cfg = hairocl.Config().with_overrides(FAST)
+    return cap, hairocl.reconstruct(cap, cfg, "portable", progress=False)
+
+
+def test_strands_keep_the_contract(result, tmp_path):
+    cap, s = result
+    H, F, P, _ = s.positions.shape
+    assert H == len(s.point_count) == len(s.noise) == len(s.root_index) > 20
+    assert F == cap.n_frames and s.positions.dtype == np.float32
+    for h in range(H):
+        c = s.point_count[h]
+        assert np.all(np.isfinite(s.positions[h, :, :c])) and np.all(np.isnan(s.positions[h, :, c:]))
+    seg = np.linalg.norm(np.diff(s.positions, axis=2), axis=-1)
+    Ls = hairocl.Config().growth.segment_length
+    assert np.allclose(seg[np.isfinite(seg)], Ls, rtol=1e-3)
+    assert np.all((s.point_count - 1) * Ls <= 0.06 + 1e-9)
+    out = s.save(tmp_path / "out")
+    with np.load(out / "strands.npz") as z:
+        assert set(z.files) >= {"positions", "point_count", "noise", "root_index"}
+        assert np.array_equal(z["positions"], s.positions, equal_nan=True)
+    rep = json.loads((out / "report.json").read_text())
+    assert set(rep["seconds"]) == {"segment", "orientation", "volume", "roots", "growth", "noise"}
+    assert rep["hairs_kept"] == H and "config" in rep and rep["device"]
+
+
+def test_roots_stay_on_the_scalp_in_every_frame(result):
+    _, s = result
+    assert np.allclose(s.positions[:, :, 0], s.positions[:, :1, 0])
+
+
+def test_noise_measure_matches_eq10():
+    rng = np.random.default_rng(0)
+    pos = rng.normal(size=(5, 6, 7, 3))
+    pos[2, :, 4:] = np.nan
+    Ls = 0.8e-3
+    got = noise_measure(pos, np.array([7, 7, 4, 7, 7]), Ls)
+    for h in range(5):
+        e = 0.0
+        for l in range(7):
+            for k in range(4):
+                v = pos[h, k, l] - 2 * pos[h, k + 1, l] + pos[h, k + 2, l]
+                if np.all(np.isfinite(v)):
+                    e += np.linalg.norm(v) / (Ls * (l + 1))
+        assert got[h] == pytest.approx(e)
+    noise = np.array([1.0, 2, 3, 4, 100])
+    assert noise_threshold(noise, NoiseConfig()) == pytest.approx(3 + 3 * 1)
+    assert noise_threshold(noise, NoiseConfig(threshold=7.0)) == 7.0
+
+
+def test_static_capture(tmp_path):
+    """Nf = 1: a static capture reconstructs (no temporal terms, no noise measure)."""
+    path = hairocl.synth.make_capture(tmp_path / "static", "small", progress=False, frames=1,
+                                      hairs=150)
+    cap = hairocl.load_capture(path)
+    s = hairocl.reconstruct(cap, hairocl.Config().with_overrides(
+        ["roots.count=300", "growth.max_length=0.03"]), "portable", progress=False)
+    assert s.positions.shape[1] == 1 and len(s) > 5
+    assert np.all(s.noise == 0)
+
+
+def test_cli_reconstruct_and_evaluate(small_capture_dir, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    out = tmp_path / "out"
+    args = ["reconstruct", str(small_capture_dir), str(out), "--device", "portable"]
+    for o in FAST:
+        args += ["--set", o.replace("roots.count=600", "roots.count=300")]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    assert (out / "strands.npz").is_file() and (out / "config.toml").is_file()
+    r = CliRunner().invoke(main, ["evaluate", str(out), str(small_capture_dir),
+                                  "--json", str(tmp_path / "m.json")])
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "m.json").read_text())
+    for key in ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "angle_error_deg",
+                "length_ratio", "drift_mm", "jitter_mm"):
+        assert np.isfinite(m[key])
+    assert 0 <= m["precision@3mm,30deg"] <= 1
+    r = CliRunner().invoke(main, ["evaluate", str(tmp_path / "nothing"), str(small_capture_dir)])
+    assert r.exit_code != 0 and "strands.npz: file is missing" in r.output
