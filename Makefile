@@ -21,8 +21,11 @@ demo: venv
 	$(BIN)/hairocl info $(DEMO)/capture
 	$(BIN)/hairocl sheet $(DEMO)/capture $(DEMO)/preview.png --labels --columns 3
 	$(BIN)/hairocl maps $(DEMO)/capture $(DEMO)/result
+	$(BIN)/hairocl reconstruct $(DEMO)/capture $(DEMO)/result
+	$(BIN)/hairocl evaluate $(DEMO)/result $(DEMO)/capture --json $(DEMO)/result/evaluation.json
 	@echo "demo results: $(DEMO)/capture (synthetic capture), $(DEMO)/preview.png (views and masks),"
-	@echo "  $(DEMO)/result/maps and masks, $(DEMO)/result/previews/orientation_frame0.png (orientation)"
+	@echo "  $(DEMO)/result/maps and masks, $(DEMO)/result/previews/orientation_frame0.png (orientation),"
+	@echo "  $(DEMO)/result/strands.npz, report.json and evaluation.json (reconstruction)"
 
 test: venv
 	$(BIN)/python -m pytest -q -ra

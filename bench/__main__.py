@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("orientation", "volume")
+STAGES = ("orientation", "volume", "growth")
 
 
 def timed(fn, repeats: int = 3, warmup: int = 1) -> tuple[float, float]:
@@ -214,6 +214,42 @@ def bench_volume(size: str, device) -> list[dict]:
     return recs
 
 
+def bench_growth(size: str, device) -> list[dict]:
+    """Segment steps (hair x frame x segment) per second: the LM kernel against SciPy's
+    least_squares(method='lm', default tolerances) on the same residuals
+    (tests/reference_growth.py), on random problems with smooth random fields."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from reference_growth import energy, solve_reference
+    from test_growth_step import _fields, _problem
+    from hairocl.config import GrowthConfig
+    from hairocl.growth import SegmentStep, initial_directions
+    rng = np.random.default_rng(0)
+    F = 30 if size == "paper" else 8
+    H = 5000 if size == "paper" else 1000
+    vol = _fields(rng, F)
+    cfg = GrowthConfig()
+    step = SegmentStep(vol, F, cfg, device)
+    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    t_ours, spread = timed(lambda: step(P, prev, o, has_o, grown, segment), repeats=3)
+    d, E, iters = step(P, prev, o, has_o, grown, segment)
+    init = initial_directions(o, has_o, prev)
+    sample = 5
+    t0 = time.perf_counter()
+    e_ref = []
+    for i in range(sample):
+        args = (P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol, cfg)
+        e_ref.append(energy(solve_reference(init[i], *args, tol=1e-8), *args))
+    t_peer = (time.perf_counter() - t0) / sample
+    e_ours = [energy(d[i].astype(np.float64), P[i], prev[i], o[i], has_o[i], grown[i],
+                     segment[i], vol, cfg) for i in range(sample)]
+    params = {"frames": F, "hairs": H, "peer_sample": sample, "iterations_median": float(np.median(iters)),
+              "energy_ours_over_ref": float(np.mean(np.array(e_ours) / np.array(e_ref)))}
+    return [{"stage": "growth", "metric": "segment steps", "unit": "hair-frame/s",
+             "ours": H * F / t_ours, "peer": F / t_peer, "peer_name": "scipy least_squares lm",
+             "ratio": (H * F / t_ours) / (F / t_peer), "device": step.rt.name,
+             "params": params | {"spread_s": spread}}]
+
+
 def _peak_flops(rt) -> float:
     """A nominal peak: compute units x clock x 32 flop/cycle (AVX2 FMA, two ports) on CPUs,
     x 256 on GPUs (a CUDA SM: 128 FP32 lanes x 2); a floor, not a promise."""
@@ -232,7 +268,8 @@ def main(argv=None) -> int:
     stages = STAGES if a.stage == "all" else (a.stage,)
     recs = []
     for s in stages:
-        recs += {"orientation": bench_orientation, "volume": bench_volume}[s](a.size, a.device)
+        recs += {"orientation": bench_orientation, "volume": bench_volume,
+                 "growth": bench_growth}[s](a.size, a.device)
     print(f"{'stage':12} {'metric':50} {'unit':10} {'ours':>12} {'peer':>12} {'ratio':>8}  peer")
     for r in recs:
         f = lambda v: "" if v is None else f"{v:12.4g}"  # noqa: E731

@@ -55,8 +55,9 @@ def basis(d0):
     return e1, np.cross(d0, e1)
 
 
-def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg):
-    """Directions [F, 3] minimizing the energy from init, by SciPy's LM."""
+def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg, tol=1e-12):
+    """Directions [F, 3] minimizing the energy from init, by SciPy's LM (tight tolerances
+    for the correctness tests; the benchmark passes SciPy's default, 1e-8)."""
     d0 = init / np.linalg.norm(init, axis=1, keepdims=True)
     e1, e2 = basis(d0)
 
@@ -68,6 +69,6 @@ def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg):
     def f(x):
         return residuals(dirs(x), P, prev, o, has_o, grown, segment, volume, cfg)
 
-    sol = least_squares(f, np.zeros(2 * len(d0)), method="lm", xtol=1e-12, ftol=1e-12,
-                        gtol=1e-12, max_nfev=4000)
+    sol = least_squares(f, np.zeros(2 * len(d0)), method="lm", xtol=tol, ftol=tol,
+                        gtol=tol, max_nfev=4000)
     return dirs(sol.x)
