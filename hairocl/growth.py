@@ -16,6 +16,12 @@ from .observe import GRID_T
 from .volume import Volume
 
 NROW = 14  # residual rows per frame (kernels/grow.cl)
+WG = 8     # work-group size of the per-hair kernels; the global size is padded to it
+
+
+def _launch(n: int) -> tuple[tuple[int], tuple[int]]:
+    """Global and local sizes for n work-items (PoCL picks poor groups for odd sizes)."""
+    return (max(1, -(-n // WG)) * WG,), (WG,)
 
 
 def initial_directions(o: np.ndarray, has_o: np.ndarray, previous: np.ndarray) -> np.ndarray:
@@ -100,7 +106,7 @@ class SegmentStep:
         ld_new = np.empty((H, self.frames), np.float32)
         d_dirs, d_e, d_it = rt.empty(dirs.nbytes), rt.empty(energy.nbytes), rt.empty(iters.nbytes)
         d_ldn = rt.empty(ld_new.nbytes)
-        self.k_step(rt.queue, (max(H, 1),), None, dP, dprev, dobs,
+        self.k_step(rt.queue, *_launch(H), dP, dprev, dobs,
                     rt.to_device(_f4(init), "initial directions"), dgrown, dseg, np.int32(H),
                     self.d_ld, self.d_lh, self.grid, self.d_ids, d_dirs, d_e, d_it, d_ldn)
         for host, dev in ((dirs, d_dirs), (energy, d_e), (iters, d_it), (ld_new, d_ldn)):
@@ -116,7 +122,7 @@ class SegmentStep:
         rows = np.empty((H, self.frames, NROW, 5), np.float32)
         basis = np.empty((H, self.frames, 2, 4), np.float32)
         d_rows, d_basis = rt.empty(rows.nbytes), rt.empty(basis.nbytes)
-        self.k_lin(rt.queue, (max(H, 1),), None, dP, dprev, dobs,
+        self.k_lin(rt.queue, *_launch(H), dP, dprev, dobs,
                    rt.to_device(_f4(dirs), "directions"), dgrown, dseg, np.int32(H),
                    self.d_ld, self.d_lh, self.grid, self.d_ids, d_rows, d_basis)
         cl.enqueue_copy(rt.queue, rows, d_rows)

@@ -90,7 +90,7 @@ class Observer:
         out = np.empty((n, 4), np.float32)
         rt = self.rt
         d_out = rt.empty(out.nbytes, "observed orientations")
-        self.kernel(rt.queue, (max(n, 1),), None, rt.to_device(p4, "tips"),
+        self.kernel(rt.queue, (max(1, -(-n // 8)) * 8,), (8,), rt.to_device(p4, "tips"),
                     rt.to_device(d4, "previous directions"),
                     rt.to_device(np.asarray(frames, np.int32), "frames"), np.int32(n),
                     self.d_cams, self.d_vis, self.d_ld, self.grid, self.d_pyr, self.d_info, d_out)
