@@ -173,7 +173,8 @@ def reconstruct(capture: Path, out: Path, config_path, overrides, device) -> Non
 @click.argument("out", type=click.Path(path_type=Path))
 @click.argument("capture", type=click.Path(path_type=Path))
 @click.option("--json", "json_path", type=click.Path(path_type=Path), help="Also write the measures here.")
-def evaluate(out: Path, capture: Path, json_path) -> None:
+@click.option("--frames", "frame_list", help="Frames to measure, e.g. 0,10,20 (default: all).")
+def evaluate(out: Path, capture: Path, json_path, frame_list) -> None:
     """Measure the strands in OUT against CAPTURE's ground truth (DESIGN.md, Accuracy)."""
     import json
     from .capture import load_capture
@@ -185,8 +186,16 @@ def evaluate(out: Path, capture: Path, json_path) -> None:
         _fail(str(exc))
     if not (out / "strands.npz").is_file():
         _fail(f"{out / 'strands.npz'}: file is missing (run hairocl reconstruct first)")
+    frames = None
+    if frame_list:
+        try:
+            frames = [int(v) for v in frame_list.split(",")]
+        except ValueError:
+            _fail(f"--frames '{frame_list}' is not a comma-separated list of frame indices")
+        if any(not 0 <= f < cap.n_frames for f in frames):
+            _fail(f"--frames {frame_list}: the capture has frames 0..{cap.n_frames - 1}")
     try:
-        res = measure(load_strands(out), cap)
+        res = measure(load_strands(out), cap, frames)
     except ValueError as exc:
         _fail(str(exc))
     for k, v in res.items():

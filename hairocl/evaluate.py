@@ -35,18 +35,30 @@ def _points(pos: np.ndarray, count=None) -> tuple[np.ndarray, np.ndarray, np.nda
     return np.concatenate(pts), np.concatenate(tans), np.concatenate(ids)
 
 
-def _matched(a_pts, a_tan, b_tree, b_tan, dist, ang) -> np.ndarray:
-    """For each point of a: is there a point of b within dist whose line is within ang?"""
-    ok = np.zeros(len(a_pts), bool)
-    cos_min = np.cos(np.radians(ang))
-    for i, nb in enumerate(b_tree.query_ball_point(a_pts, dist)):
-        if nb:
-            ok[i] = np.any(np.abs(b_tan[nb] @ a_tan[i]) >= cos_min)
-    return ok
+def _matched(a_pts, a_tan, b_tree, b_tan, dist, ang, k: int = 32) -> np.ndarray:
+    """For each point of a: is there a point of b within dist whose line is within ang?
+
+    The k nearest neighbours within dist are checked (vectorized); at 1 mm spacing and
+    up to 4 mm, more than k candidates only occur where many strands cross, where one of
+    the k nearest nearly always matches already.
+    """
+    if len(a_pts) == 0:
+        return np.zeros(0, bool)
+    k = min(k, b_tree.n)
+    d, idx = b_tree.query(a_pts, k=k, distance_upper_bound=dist)
+    d, idx = d.reshape(len(a_pts), -1), idx.reshape(len(a_pts), -1)
+    valid = np.isfinite(d)
+    safe = np.where(valid, idx, 0)
+    cos = np.abs(np.einsum("nkc,nc->nk", b_tan[safe], a_tan))
+    return np.any(valid & (cos >= np.cos(np.radians(ang))), axis=1)
 
 
-def evaluate(strands: Strands, capture: Capture) -> dict:
-    """The measures per frame, averaged over frames (recall over truth two cameras see)."""
+def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
+    """The measures per frame, averaged over frames (recall over truth two cameras see).
+
+    ``frames``: the frame indices to measure (all by default; the per-frame ray casts for
+    visibility make a 30-frame paper-scale evaluation take minutes).
+    """
     gt = capture.groundtruth()
     if gt is None:
         raise ValueError(f"{capture.path}: no groundtruth/strands.npz to evaluate against")
@@ -55,7 +67,7 @@ def evaluate(strands: Strands, capture: Capture) -> dict:
     res = {f"{m}@{int(d * 1e3)}mm,{int(a)}deg": [] for d, a in THRESHOLDS
            for m in ("precision", "recall", "f1")}
     angle_err = []
-    for k in range(F):
+    for k in (range(F) if frames is None else frames):
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])
         seen = seen_by_masks(capture, gp, k).sum(axis=1) >= 2
