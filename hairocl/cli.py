@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from .errors import CaptureError
+from .errors import CaptureError, PathError
 
 
 def _fail(msg: str) -> None:
@@ -146,8 +146,13 @@ def maps(capture: Path, out: Path, config_path, overrides, device) -> None:
 @click.option("--config", "config_path", type=click.Path(path_type=Path), help="TOML parameters.")
 @click.option("--set", "overrides", multiple=True, help="section.key=value, repeatable.")
 @click.option("--device", help="OpenCL device: index or name substring (see hairocl devices).")
-def reconstruct(capture: Path, out: Path, config_path, overrides, device) -> None:
-    """Reconstruct animated strands of CAPTURE into OUT (strands.npz, report.json, config.toml)."""
+@click.option("--force", is_flag=True, help="Replace the results of another capture in OUT.")
+def reconstruct(capture: Path, out: Path, config_path, overrides, device, force) -> None:
+    """Reconstruct animated strands of CAPTURE into OUT (DESIGN.md's result folder).
+
+    Running it again on the same OUT reuses every stage whose inputs and parameters are
+    unchanged, and resumes growth from its last checkpoint.
+    """
     import time
     from .capture import load_capture
     from .config import Config, ConfigError
@@ -159,14 +164,59 @@ def reconstruct(capture: Path, out: Path, config_path, overrides, device) -> Non
         _fail(str(exc))
     t0 = time.perf_counter()
     try:
-        strands = run(cap, cfg, device)
-    except CaptureError as exc:
+        strands = run(cap, cfg, device, out=out, force=force)
+    except (PathError, ValueError) as exc:
         _fail(str(exc))
-    strands.save(out)
-    cfg.save(out / "config.toml")
+    except OSError as exc:
+        _fail(_os_message(exc, out))
     rep = strands.report
     click.echo(f"{rep['hairs_kept']} hairs ({rep['hairs_removed_noise']} removed as noisy) over "
-               f"{cap.n_frames} frames in {time.perf_counter() - t0:.1f} s -> {out}/strands.npz")
+               f"{cap.n_frames} frames in {time.perf_counter() - t0:.1f} s -> {out}")
+    if (out / "previews").is_dir():
+        click.echo(f"previews: {out / 'previews'}")
+
+
+def _os_message(exc: OSError, where: Path) -> str:
+    """A file system failure as 'path: reason' (the disk is full, permission denied, ...)."""
+    path = exc.filename or where
+    return f"{path}: {exc.strerror or exc} (files already written are intact)"
+
+
+@main.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--format", "formats", multiple=True, default=("usd", "hair", "data", "ply"),
+              type=click.Choice(["usd", "hair", "data", "ply"]), show_default=True,
+              help="What to write (repeatable).")
+@click.option("--frames", "frame_spec", help="Frames, e.g. 0-29 or 0,5,10 (default: all).")
+@click.option("--max-noise", type=float, help="Keep hairs with E_N at most this (default: as run).")
+@click.option("--to", "dest", type=click.Path(path_type=Path), help="Write here instead of OUT.")
+def export(out: Path, formats, frame_spec, max_noise, dest) -> None:
+    """Re-export the strands in OUT, optionally with another noise threshold (no recomputing)."""
+    from .export import parse_frames
+    from .strands import load_all_strands, load_strands
+    try:
+        s = load_strands(out) if max_noise is None else load_all_strands(out)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(str(exc))
+    try:
+        frames = parse_frames(frame_spec, s.n_frames)
+    except ValueError as exc:
+        _fail(str(exc))
+    if max_noise is not None:
+        s = s.select(s.noise <= max_noise)
+        s.report.update({"noise_threshold": max_noise, "hairs_kept": len(s)})
+    if len(frames) < s.n_frames:
+        s = s.take_frames(frames)
+    s.report.pop("outputs_hash", None)      # OUT no longer holds what reconstruct wrote
+    s.report["export"] = {"formats": list(formats), "frames": frame_spec or "all",
+                          "max_noise": max_noise}
+    dest = dest or out
+    try:
+        s.save(dest, formats=tuple(formats), report=True)
+    except OSError as exc:
+        _fail(_os_message(exc, dest))
+    click.echo(f"{len(s)} hairs, frames {frames[0]}..{frames[-1]} ({len(frames)}): "
+               f"{', '.join(formats)} -> {dest}")
 
 
 @main.command()

@@ -132,8 +132,24 @@ class NoiseConfig:
     mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation")
 
 
+@dataclass
+class RunConfig:
+    """The result folder: stage cache, checkpoints, outputs, previews (no stage's hash holds these)."""
+
+    keep_stages: bool = _p(True, "flag", "keep each stage's output in OUT/stages/ (hash-stamped) so "
+                                         "that a second run skips it; off saves disk at paper scale")
+    checkpoint_seconds: float = _p(60.0, "s", "growth saves its state this often, so a killed run "
+                                              "resumes mid-growth; 0 every segment, < 0 never")
+    formats: str = _p("data,usd,hair,ply", "list", "outputs written: data (strands.npz), usd "
+                                                   "(strands.usdc), hair (hair/*.hair), ply")
+    previews: bool = _p(True, "flag", "draw OUT/previews/ (overlays, a new view, an animation)")
+    preview_frames: str = _p("", "frames", "frames drawn, e.g. '0,15,29'; empty: first, middle, last")
+    preview_cameras: str = _p("", "cameras", "views drawn over, e.g. '0,3'; empty: every camera")
+    animation: str = _p("mp4", "format", "the animated preview: mp4, gif or none")
+
+
 SECTIONS = {"segment": SegmentConfig, "orientation": OrientationConfig, "volume": VolumeConfig,
-            "roots": RootsConfig, "growth": GrowthConfig, "noise": NoiseConfig}
+            "roots": RootsConfig, "growth": GrowthConfig, "noise": NoiseConfig, "run": RunConfig}
 
 
 class ConfigError(ValueError):
@@ -150,6 +166,7 @@ class Config:
     roots: RootsConfig = field(default_factory=RootsConfig)
     growth: GrowthConfig = field(default_factory=GrowthConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
+    run: RunConfig = field(default_factory=RunConfig)
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "config") -> "Config":

@@ -61,30 +61,37 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
-def npz_bytes(arrays: Mapping[str, np.ndarray], compresslevel: int = 1) -> bytes:
-    """An .npz archive whose bytes depend only on the arrays (fixed zip timestamps).
+def write_npz(fh, arrays: Mapping[str, np.ndarray], compresslevel: int = 1) -> None:
+    """An .npz archive into a binary file object, whose bytes depend only on the arrays.
 
-    Level 1 deflate: float data barely compresses further, and level 6 took 2-3x longer.
+    Fixed zip timestamps; members stream, so a large array is never held twice. Level 1
+    deflate: float data barely compresses further, and level 6 took 2-3x longer. Level 0
+    stores (for caches of large fields, where deflating costs seconds and saves little).
     """
-    buf = _io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED,
-                         compresslevel=compresslevel) as zf:
+    method = zipfile.ZIP_STORED if compresslevel == 0 else zipfile.ZIP_DEFLATED
+    with zipfile.ZipFile(fh, "w", compression=method, allowZip64=True) as zf:
         for name in arrays:
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info._compresslevel = compresslevel  # writestr(ZipInfo) ignores the archive's level
+            info.compress_type = method
+            if method == zipfile.ZIP_DEFLATED:
+                info._compresslevel = compresslevel  # ZipInfo members ignore the archive's level
             info.external_attr = 0o644 << 16
-            arr = _io.BytesIO()
             a = np.asarray(arrays[name])  # keeps 0-d arrays 0-d, unlike ascontiguousarray
-            np.lib.format.write_array(arr, a if a.flags.c_contiguous else a.copy(order="C"),
-                                      allow_pickle=False)
-            zf.writestr(info, arr.getvalue())
+            with zf.open(info, "w", force_zip64=a.nbytes > (1 << 30)) as member:
+                np.lib.format.write_array(member, a if a.flags.c_contiguous else a.copy(order="C"),
+                                          allow_pickle=False)
+
+
+def npz_bytes(arrays: Mapping[str, np.ndarray], compresslevel: int = 1) -> bytes:
+    """The bytes of write_npz (small archives)."""
+    buf = _io.BytesIO()
+    write_npz(buf, arrays, compresslevel)
     return buf.getvalue()
 
 
-def save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
-    """Atomic, deterministic ``np.savez_compressed``."""
-    return atomic_write_bytes(path, npz_bytes(arrays))
+def save_npz(path: str | Path, compresslevel: int = 1, **arrays: np.ndarray) -> Path:
+    """Atomic, deterministic ``np.savez_compressed``, streamed to a temporary file."""
+    return _atomic(path, lambda fh: write_npz(fh, arrays, compresslevel))
 
 
 # ----------------------------------------------------------------------------- images

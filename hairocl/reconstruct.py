@@ -1,8 +1,18 @@
-"""One capture end to end: maps -> volume -> roots -> growth -> noise removal -> Strands."""
+"""One capture end to end: maps -> volume -> roots -> growth -> noise removal -> Strands.
+
+With ``out``, the run is resumable (hairocl.resume): each stage's output is kept in
+OUT/stages/ stamped with the hash of what made it, growth checkpoints as it goes, and the
+result folder of DESIGN.md is written at the end, every file atomically.
+"""
 
 from __future__ import annotations
 
+import resource
+import sys
 import time
+import warnings
+from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -10,10 +20,11 @@ from .capture import Capture
 from .config import Config
 from .device import get_runtime
 from .orientation import OrientationBank
+from .roots import Roots
 from .roots import roots as find_roots
 from .segment import segment
 from .strands import Strands, finish, grow
-from .volume import carve
+from .volume import Volume, carve
 
 
 def orientation_stack(capture: Capture, labels: np.ndarray, config: Config, device=None,
@@ -38,32 +49,167 @@ def orientation_stack(capture: Capture, labels: np.ndarray, config: Config, devi
     return theta, conf
 
 
+def peak_memory_bytes() -> int:
+    """This process's peak resident memory."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(rss if sys.platform == "darwin" else rss * 1024)
+
+
+class _Stages:
+    """Load-or-compute for each stage, through a ResultFolder when there is one."""
+
+    def __init__(self, folder, hashes: dict, log):
+        self.folder, self.hashes, self.log = folder, hashes, log
+        self.stale = False          # once a stage is recomputed, every later one is too
+        self.reused: list[str] = []
+
+    def get(self, stage: str):
+        if self.folder is None or self.stale:
+            return None
+        a = self.folder.load(stage, self.hashes[stage])
+        if a is None:
+            self.stale = True
+        else:
+            self.reused.append(stage)
+            self.log(f"{stage}: reusing {self.folder.path(stage)}")
+        return a
+
+    def put(self, stage: str, arrays: dict, keep: bool) -> None:
+        if self.folder is not None and keep:
+            self.folder.save(stage, self.hashes[stage], arrays)
+
+
 def reconstruct(capture: Capture, config: Config | None = None, device=None,
-                progress: bool = True) -> Strands:
-    """Strands of a capture, with a report of parameters, device, seconds per stage, counts."""
+                progress: bool = True, out: str | Path | None = None,
+                force: bool = False) -> Strands:
+    """Strands of a capture, with a report of parameters, device, seconds per stage, counts.
+
+    out: also write the result folder there, reusing the stages a previous run on the same
+    capture finished (and growth's checkpoint); force: replace another capture's results.
+    """
+    from .resume import PARTIAL, ResultFolder, stage_hashes
     config = config or Config()
     rt = get_runtime(device)
-    t = {}
-    t0 = time.perf_counter()
-    labels = segment(capture, config, progress=progress)
-    t["segment"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    theta, conf = orientation_stack(capture, labels, config, rt, progress)
-    t["orientation"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    volume = carve(capture, labels, config, rt, progress)
-    t["volume"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    r = find_roots(capture, volume, labels, config, rt, maps=(theta[:1], conf[:1]))
-    t["roots"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    positions, count = grow(volume, r, theta, conf, config, rt, progress)
-    t["growth"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    strands = finish(positions, count, config)
-    t["noise"] = time.perf_counter() - t0
-    strands.report.update({"capture": str(capture.path), "device": rt.name,
-                           "frames": capture.n_frames, "cameras": capture.n_cameras,
-                           "roots": len(r), "roots_observed": int(r.observed.sum()),
-                           "seconds": t, "config": config.to_dict()})
+    folder = ResultFolder(out, capture, force) if out is not None else None
+    hashes = stage_hashes(capture, config) if folder is not None else {}
+    log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    st = _Stages(folder, hashes, log)
+    keep = config.run.keep_stages
+    t: dict[str, float] = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t0 = time.perf_counter()
+        a = st.get("maps")
+        if a is None:
+            labels = segment(capture, config, progress=progress)
+            t["segment"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            theta, conf = orientation_stack(capture, labels, config, rt, progress)
+            st.put("maps", {"labels": labels, "theta": theta, "confidence": conf}, keep)
+            t["orientation"] = time.perf_counter() - t0
+        else:
+            labels, theta, conf = a["labels"], a["theta"], a["confidence"]
+            t["maps_loaded"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        a = st.get("volume")
+        if a is None:
+            volume = carve(capture, labels, config, rt, progress)
+            st.put("volume", volume.to_arrays(), keep)
+        else:
+            volume = Volume.from_arrays(a, capture.cameras)
+        t["volume"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        a = st.get("roots")
+        if a is None:
+            r = find_roots(capture, volume, labels, config, rt, maps=(theta[:1], conf[:1]))
+            st.put("roots", asdict(r), keep)
+        else:
+            r = Roots(**a)
+        t["roots"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        a = st.get("growth")
+        if a is None:
+            resume = None
+            if folder is not None:
+                resume = folder.load(PARTIAL, hashes["growth"])
+                if resume is not None:
+                    log(f"growth: resuming at segment {int(resume['segment']) + 1} from "
+                        f"{folder.path(PARTIAL)}")
+            save = None
+            if folder is not None:
+                save = lambda s: folder.save(PARTIAL, hashes["growth"], s)  # noqa: E731
+            positions, count = grow(volume, r, theta, conf, config, rt, progress, resume, save,
+                                    config.run.checkpoint_seconds)
+            st.put("growth", {"positions": positions, "count": count}, keep)
+            if folder is not None:
+                folder.drop(PARTIAL)
+        else:
+            positions, count = a["positions"], a["count"]
+        t["growth"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        strands = finish(positions, count, config)
+        t["noise"] = time.perf_counter() - t0
+    for w in caught:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    strands.frame_numbers = np.asarray(capture.frames)
+    strands.fps, strands.up = capture.fps, np.asarray(capture.up, float)
+    strands.report.update({
+        "capture": str(capture.path), "device": rt.name, "frames": capture.n_frames,
+        "cameras": capture.n_cameras, "roots": len(r), "roots_observed": int(r.observed.sum()),
+        "seconds": t, "peak_memory_bytes": peak_memory_bytes(),
+        "warnings": [f"{w.category.__name__}: {w.message}" for w in caught],
+        "stages_reused": st.reused, "stage_hashes": hashes, "config": config.to_dict()})
+    if folder is not None:
+        t0 = time.perf_counter()
+        write_result(strands, capture, folder.out, config, progress)
+        t["outputs"] = time.perf_counter() - t0
     return strands
+
+
+def output_files(out: Path, strands: Strands, config: Config) -> list[Path]:
+    """The files a result folder must hold for these strands and run settings."""
+    fm = [f.strip() for f in config.run.formats.split(",") if f.strip()]
+    files = [out / "report.json", out / "config.toml"]
+    files += [out / n for f, n in (("data", "strands.npz"), ("usd", "strands.usdc"),
+                                   ("ply", "strands.ply")) if f in fm]
+    if "hair" in fm:
+        files += [out / "hair" / f"{int(n):06d}.hair" for n in strands.frames_numbered()]
+    return files
+
+
+def write_result(strands: Strands, capture: Capture, out: str | Path, config: Config,
+                 progress: bool = False) -> Path:
+    """The result folder: the formats of run.formats, previews, config.toml, report.json
+    (last, so a folder with a report is complete). Skipped when an identical one is there."""
+    import hashlib
+    import json
+    from .export import parse_frames
+    from .preview import write_previews
+    from .strands import FORMATS
+    out = Path(out)
+    fm = tuple(f.strip() for f in config.run.formats.split(",") if f.strip())
+    bad = [f for f in fm if f not in FORMATS]
+    if bad:
+        raise ValueError(f"run.formats: unknown format {bad[0]!r} (known: {', '.join(FORMATS)})")
+    stamp = hashlib.sha256(json.dumps([strands.report.get("stage_hashes"), config.to_dict()],
+                                      sort_keys=True).encode()).hexdigest()[:16]
+    strands.report["outputs_hash"] = stamp
+    rp = out / "report.json"
+    if rp.is_file() and all(p.is_file() for p in output_files(out, strands, config)):
+        try:
+            if json.loads(rp.read_text()).get("outputs_hash") == stamp:
+                return out
+        except ValueError:
+            pass
+    strands.save(out, formats=fm, report=False)
+    config.save(out / "config.toml")
+    if config.run.previews and len(strands):
+        F = strands.n_frames
+        frames = parse_frames(config.run.preview_frames, F) if config.run.preview_frames \
+            else None
+        cams = parse_frames(config.run.preview_cameras, capture.n_cameras) \
+            if config.run.preview_cameras else None
+        write_previews(strands, capture, out / "previews", frames, cams, config.run.animation,
+                       progress)
+    strands.save(out, formats=(), report=True)
+    return out

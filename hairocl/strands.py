@@ -8,6 +8,7 @@ stop rule. Finished hairs leave the batch; the rest go on.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,37 +22,134 @@ from .roots import Roots
 from .volume import Volume
 
 
+FORMATS = ("data", "usd", "hair", "ply")   # what Strands.save writes by default
+
+
 @dataclass
 class Strands:
-    """Reconstructed hairs: positions [hairs, frames, max_points, 3] (NaN past each end)."""
+    """Reconstructed hairs: positions [hairs, frames, max_points, 3] (NaN past each end).
+
+    frame_numbers, fps and up come from the capture, so that every export can say when each
+    frame is and which way is up without the capture at hand.
+    """
 
     positions: np.ndarray
     point_count: np.ndarray
     noise: np.ndarray
     root_index: np.ndarray
     report: dict = field(default_factory=dict)
+    frame_numbers: np.ndarray | None = None
+    fps: float = 30.0
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
 
     def __len__(self) -> int:
         return len(self.point_count)
 
-    def save(self, out: str | Path) -> Path:
-        """strands.npz (the contract's arrays) and report.json, written atomically."""
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[1])
+
+    def frames_numbered(self) -> np.ndarray:
+        """The capture's number of each frame (0, 1, ... when unknown)."""
+        if self.frame_numbers is None:
+            return np.arange(self.n_frames)
+        return np.asarray(self.frame_numbers)
+
+    def select(self, keep: np.ndarray) -> "Strands":
+        """The hairs where keep is true (same frames, metadata and report)."""
+        idx = np.nonzero(np.asarray(keep))[0]
+        P = int(self.point_count[idx].max()) if len(idx) else 1
+        return Strands(self.positions[idx, :, :P], self.point_count[idx], self.noise[idx],
+                       self.root_index[idx], dict(self.report), self.frame_numbers, self.fps,
+                       self.up)
+
+    def take_frames(self, frames: list[int]) -> "Strands":
+        """The same hairs over some frames only."""
+        f = np.asarray(frames)
+        return Strands(self.positions[:, f], self.point_count, self.noise, self.root_index,
+                       dict(self.report), self.frames_numbered()[f], self.fps, self.up)
+
+    def save(self, out: str | Path, formats: tuple = FORMATS, frames: list[int] | None = None,
+             report: bool = True) -> Path:
+        """Write the result folder (DESIGN.md): strands.npz, strands.usdc, hair/, strands.ply,
+        report.json; each file atomically. frames limits USD and HAIR to some frames."""
+        from .export import write_hair, write_ply, write_usd
         out = Path(out)
-        save_npz(out / "strands.npz", positions=self.positions.astype(np.float32),
-                 point_count=self.point_count.astype(np.int32),
-                 noise=self.noise.astype(np.float32), root_index=self.root_index.astype(np.int32))
-        atomic_write_text(out / "report.json", json.dumps(self.report, indent=1, default=float))
+        frames = list(range(self.n_frames)) if frames is None else list(frames)
+        nums = self.frames_numbered()
+        if "data" in formats:
+            save_npz(out / "strands.npz", positions=self.positions.astype(np.float32),
+                     point_count=self.point_count.astype(np.int32),
+                     noise=self.noise.astype(np.float32),
+                     root_index=self.root_index.astype(np.int32),
+                     frame_numbers=nums.astype(np.int32), fps=np.float64(self.fps),
+                     up=np.asarray(self.up, np.float64))
+        if "usd" in formats:
+            write_usd(out / "strands.usdc", self.positions, self.point_count, self.root_index,
+                      self.noise, frames, nums, self.fps, self.up)
+        if "hair" in formats:
+            write_hair(out / "hair", self.positions, self.point_count, self.root_index, frames,
+                       nums)
+        if "ply" in formats:
+            write_ply(out / "strands.ply", self.positions, self.point_count, self.root_index,
+                      frames[0] if frames else 0)
+        if report:
+            atomic_write_text(out / "report.json",
+                              json.dumps(self.report, indent=1, default=_json_default) + "\n")
         return out
 
 
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, Path):
+        return str(v)
+    raise TypeError(f"{type(v).__name__} is not JSON serializable")
+
+
 def load_strands(out: str | Path) -> Strands:
-    """The strands a reconstruction saved."""
+    """The strands a reconstruction saved (strands.npz and report.json in out)."""
     out = Path(out)
-    with np.load(out / "strands.npz") as z:
-        s = Strands(z["positions"], z["point_count"], z["noise"], z["root_index"])
+    path = out / "strands.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: file is missing (run hairocl reconstruct first)")
+    try:
+        with np.load(path) as z:
+            s = Strands(z["positions"], z["point_count"], z["noise"], z["root_index"])
+            if "frame_numbers" in z.files:
+                s.frame_numbers = z["frame_numbers"]
+                s.fps = float(z["fps"])
+                s.up = z["up"]
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{path}: not a hairocl strands file ({exc})") from None
     rp = out / "report.json"
     if rp.is_file():
         s.report = json.loads(rp.read_text())
+    return s
+
+
+def load_all_strands(out: str | Path) -> Strands:
+    """Every grown hair of a run (before noise removal), from OUT/stages/growth.npz, with
+    E_N per hair: what `hairocl export --max-noise` filters anew."""
+    out = Path(out)
+    kept = load_strands(out)
+    path = out / "stages" / "growth.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: file is missing; --max-noise needs the run's stage "
+                                f"files (run.keep_stages = true), or rerun hairocl reconstruct")
+    with np.load(path) as z:
+        positions, count = z["positions"], z["count"]
+    ls = float(kept.report.get("config", {}).get("growth", {}).get("segment_length",
+                                                                    GrowthConfig().segment_length))
+    noise = noise_measure(positions.astype(np.float64), count, ls).astype(np.float32)
+    ok = count >= 2
+    s = Strands(positions.astype(np.float32), count.astype(np.int32), noise,
+                np.arange(len(count), dtype=np.int32), dict(kept.report), kept.frame_numbers,
+                kept.fps, kept.up)
+    s = s.select(ok)
+    s.report.pop("outputs_hash", None)
     return s
 
 
@@ -85,11 +183,15 @@ def _stop(ld_new: np.ndarray, cfg: GrowthConfig) -> np.ndarray:
 
 
 def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray,
-         config: Config | None = None, device=None, progress: bool = True) -> tuple:
+         config: Config | None = None, device=None, progress: bool = True,
+         resume: dict | None = None, checkpoint=None, checkpoint_seconds: float = -1.0) -> tuple:
     """Grow every root's hair; returns positions [R, F, P, 3] and point counts [R].
 
     theta, confidence: [F, C, H, W] orientation maps of every frame and camera.
+    checkpoint(state) is called every checkpoint_seconds (0: every segment) with the loop's
+    state; passing that state back as resume continues where it stopped, bit for bit.
     """
+    import time
     cfg = (config or Config()).growth
     F = volume.occupancy.shape[0]
     R = len(roots)
@@ -97,16 +199,24 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     max_seg = max(1, int(np.floor(cfg.max_length / ls)))
     obs = Observer(volume, theta, confidence, cfg, device)
     step = SegmentStep(volume, F, cfg, device)
-    tips = np.repeat(roots.positions[:, None, :], F, axis=1)
-    prev = np.repeat(roots.directions[:, None, :], F, axis=1)
-    chunks = [tips.astype(np.float32)]           # point l of every hair, [R, F, 3]
-    count = np.ones(R, np.int32)
-    active = np.arange(R)
+    if resume is not None:
+        tips, prev = resume["tips"].copy(), resume["prev"].copy()
+        count, active = resume["count"].copy(), resume["active"].copy()
+        chunks = list(np.moveaxis(resume["positions"], 2, 0))
+        first = int(resume["segment"]) + 1
+    else:
+        tips = np.repeat(roots.positions[:, None, :], F, axis=1)
+        prev = np.repeat(roots.directions[:, None, :], F, axis=1)
+        chunks = [tips.astype(np.float32)]       # point l of every hair, [R, F, 3]
+        count = np.ones(R, np.int32)
+        active = np.arange(R)
+        first = 1
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=max_seg, desc="growth", unit="segment")
-    for l in range(1, max_seg + 1):
+        bar = tqdm(total=max_seg, initial=first - 1, desc="growth", unit="segment")
+    last_save = time.monotonic()
+    for l in range(first, max_seg + 1):
         if len(active) == 0:
             break
         P, pd = tips[active], prev[active]
@@ -129,6 +239,11 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         if bar:
             bar.update()
             bar.set_postfix(active=len(active))
+        if checkpoint is not None and checkpoint_seconds >= 0 and len(active) and \
+                time.monotonic() - last_save >= checkpoint_seconds:
+            checkpoint({"segment": np.int64(l), "tips": tips, "prev": prev, "count": count,
+                        "active": active, "positions": np.stack(chunks, axis=2)})
+            last_save = time.monotonic()
     if bar:
         bar.close()
     positions = np.stack(chunks, axis=2)             # [R, F, P, 3]

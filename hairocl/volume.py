@@ -224,6 +224,28 @@ class Volume:
         return sum(a.nbytes for a in (self.occupancy, self.ld_field, self.lh_field, self.vis_bits)) \
             + sum(d.nbytes for fr in self.depth_maps for d in fr)
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Flat arrays for a stage file (cameras are the capture's, not stored)."""
+        out = {"origin": self.grid.origin, "voxel_size": np.float64(self.grid.voxel_size),
+               "shape": np.asarray(self.grid.shape, np.int64), "occupancy": self.occupancy,
+               "ld_field": self.ld_field, "lh_field": self.lh_field, "vis_bits": self.vis_bits,
+               "depth_scale": np.int64(self.depth_scale)}
+        for k, frame in enumerate(self.depth_maps):
+            for j, d in enumerate(frame):
+                out[f"depth_{k}_{j}"] = d
+        return out
+
+    @classmethod
+    def from_arrays(cls, a: dict[str, np.ndarray], cameras: list) -> "Volume":
+        """The inverse of to_arrays."""
+        grid = Grid(np.asarray(a["origin"]), float(a["voxel_size"]),
+                    tuple(int(v) for v in a["shape"]))
+        F = a["occupancy"].shape[0]
+        depths = [[a[f"depth_{k}_{j}"] for j in range(len(cameras)) if f"depth_{k}_{j}" in a]
+                  for k in range(F)]
+        return cls(grid, a["occupancy"], a["ld_field"], a["lh_field"], a["vis_bits"], depths,
+                   int(a["depth_scale"]), cameras)
+
 
 def bits_dtype(n_cameras: int):
     """The narrowest unsigned integer holding one bit per camera."""

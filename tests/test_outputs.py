@@ -1,0 +1,243 @@
+"""The result folder (DESIGN.md, Result on disk): USD, HAIR, PLY, previews, export,
+resumable and atomic runs, and the refusals that protect what is already written."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hairocl
+from hairocl.errors import ResultError
+from hairocl.export import hair_colours
+
+from reference_hair import read_hair, read_ply_polylines
+
+SETTINGS = ["roots.count=600", "growth.max_length=0.3", "run.checkpoint_seconds=0.05"]
+
+
+def _config(extra=()):
+    return hairocl.Config().with_overrides(SETTINGS + list(extra))
+
+
+@pytest.fixture(scope="module")
+def result(small_capture_dir, tmp_path_factory):
+    """One unbroken run into a result folder (read-only by convention)."""
+    out = tmp_path_factory.mktemp("result") / "out"
+    cap = hairocl.load_capture(small_capture_dir)
+    s = hairocl.reconstruct(cap, _config(), "portable", progress=False, out=out)
+    return cap, s, out
+
+
+def _valid(s, h):
+    return s.positions[h, :, :s.point_count[h]]
+
+
+def test_result_folder_and_report(result):
+    cap, s, out = result
+    for name in ("strands.npz", "strands.usdc", "strands.ply", "report.json", "config.toml"):
+        assert (out / name).is_file(), name
+    assert sorted(p.name for p in (out / "hair").iterdir()) == \
+        [f"{f:06d}.hair" for f in cap.frames]
+    rep = json.loads((out / "report.json").read_text())
+    assert {"segment", "orientation", "volume", "roots", "growth", "noise"} <= set(rep["seconds"])
+    assert rep["device"] and rep["peak_memory_bytes"] > 50e6
+    assert rep["hairs_kept"] == len(s) > 50 and rep["hairs_removed_noise"] >= 0
+    assert isinstance(rep["warnings"], list) and rep["stages_reused"] == []
+    assert not list(out.rglob(".*.tmp")), "temporary files left behind"
+
+
+def test_usd_holds_every_frame(result):
+    from pxr import Usd, UsdGeom
+    cap, s, out = result
+    stage = Usd.Stage.Open(str(out / "strands.usdc"))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetTimeCodesPerSecond() == cap.fps
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (cap.frames[0], cap.frames[-1])
+    assert stage.GetDefaultPrim().GetPath() == "/Hair"
+    curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Hair/Strands"))
+    assert curves.GetTypeAttr().Get() == UsdGeom.Tokens.linear
+    counts = np.array(curves.GetCurveVertexCountsAttr().Get())
+    assert np.array_equal(counts, s.point_count)
+    assert curves.GetCurveVertexCountsAttr().GetNumTimeSamples() == 0     # fixed topology
+    widths = np.array(curves.GetWidthsAttr().Get())
+    assert len(widths) == counts.sum() and np.allclose(widths, 80e-6)
+    attr = curves.GetPointsAttr()
+    assert attr.GetTimeSamples() == [float(f) for f in cap.frames]
+    with np.load(out / "strands.npz") as z:
+        pos, cnt = z["positions"], z["point_count"]
+    for k, f in enumerate(cap.frames):
+        got = np.array(attr.Get(Usd.TimeCode(f)))
+        want = np.concatenate([pos[h, k, :cnt[h]] for h in range(len(cnt))])
+        assert np.array_equal(got, want)
+    col = np.array(UsdGeom.PrimvarsAPI(curves).GetPrimvar("displayColor").Get())
+    assert col.shape == (len(cnt), 3)
+
+
+def test_hair_files_read_back(result):
+    cap, s, out = result
+    for k, f in enumerate(cap.frames):
+        h = read_hair(out / "hair" / f"{f:06d}.hair")
+        assert h["strands"] == len(s) and "metres" in h["info"]
+        assert np.array_equal(h["segments"], s.point_count - 1)
+        want = np.concatenate([_valid(s, i)[k] for i in range(len(s))])
+        assert np.array_equal(h["points"], want)
+        per_hair = np.split(h["colour"], np.cumsum(s.point_count)[:-1])
+        assert all(np.all(c == c[0]) for c in per_hair)
+        assert np.allclose(np.array([c[0] for c in per_hair]), hair_colours(s.root_index))
+
+
+def test_ply_is_frame_zero_polylines(result):
+    _, s, out = result
+    v, e = read_ply_polylines(out / "strands.ply")
+    assert np.array_equal(v, np.concatenate([_valid(s, i)[0] for i in range(len(s))]))
+    assert len(e) == int((s.point_count - 1).sum()) and np.all(e[:, 1] == e[:, 0] + 1)
+    starts = np.cumsum(s.point_count)[:-1]
+    assert not np.isin(e[:, 1], starts).any(), "an edge joins two hairs"
+
+
+def test_previews(result):
+    import cv2
+    cap, s, out = result
+    F = cap.n_frames
+    for f in sorted({0, F // 2, F - 1}):
+        assert (out / "previews" / f"overlay_{cap.frames[f]:06d}.png").is_file()
+        assert (out / "previews" / f"newview_{cap.frames[f]:06d}.png").is_file()
+    v = cv2.VideoCapture(str(out / "previews" / "strands.mp4"))
+    n = 0
+    while v.read()[0]:
+        n += 1
+    assert n == F
+    # a hair's colour is its root's, whichever hairs are drawn with it
+    sub = s.root_index[::3]
+    assert np.array_equal(hair_colours(sub), hair_colours(s.root_index)[::3])
+
+
+def test_export_rethresholds_without_recomputing(result, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    cap, s, out = result
+    thr = json.loads((out / "report.json").read_text())["noise_threshold"]
+    r = CliRunner().invoke(main, ["export", str(out), "--max-noise", repr(thr), "--to",
+                                  str(tmp_path / "same")])
+    assert r.exit_code == 0, r.output
+    same = hairocl.load_strands(tmp_path / "same")
+    assert np.array_equal(same.positions, s.positions, equal_nan=True)
+    assert np.array_equal(same.root_index, s.root_index)
+    r = CliRunner().invoke(main, ["export", str(out), "--max-noise", "1e30", "--to",
+                                  str(tmp_path / "all"), "--frames", "1-2", "--format", "hair",
+                                  "--format", "data"])
+    assert r.exit_code == 0, r.output
+    every = hairocl.load_strands(tmp_path / "all")
+    assert len(every) > len(s) and every.positions.shape[1] == 2
+    assert sorted(p.name for p in (tmp_path / "all" / "hair").iterdir()) == \
+        ["000001.hair", "000002.hair"]
+    assert not (tmp_path / "all" / "strands.usdc").exists()
+    r = CliRunner().invoke(main, ["export", str(out), "--frames", "7-9", "--to", str(tmp_path)])
+    assert r.exit_code == 2 and "frames 0..3" in r.output
+
+
+def test_second_run_skips_and_a_change_redoes(result, tmp_path):
+    cap, s, out = result
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    t0 = time.perf_counter()
+    again = hairocl.reconstruct(cap, _config(), "portable", progress=False, out=mine)
+    assert again.report["stages_reused"] == ["maps", "volume", "roots", "growth"]
+    assert np.array_equal(again.positions, s.positions, equal_nan=True)
+    assert time.perf_counter() - t0 < 0.5 * sum(s.report["seconds"].values())
+    changed = hairocl.reconstruct(cap, _config(["growth.max_length=0.2"]), "portable",
+                                  progress=False, out=mine)
+    assert changed.report["stages_reused"] == ["maps", "volume"]
+    assert changed.point_count.max() <= 251
+    assert hairocl.load_strands(mine).point_count.max() == changed.point_count.max()
+
+
+def test_kill_during_growth_then_resume(result, tmp_path):
+    """SIGKILL mid-growth; the rerun resumes from the checkpoint and gives the same strands."""
+    cap, s, out = result
+    mine = tmp_path / "out"
+    (mine / "stages").mkdir(parents=True)
+    for name in ("run.json", "maps.npz", "volume.npz", "roots.npz"):
+        shutil.copy(out / "stages" / name, mine / "stages" / name)
+    cmd = [sys.executable, "-m", "hairocl.cli", "reconstruct", str(cap.path), str(mine),
+           "--device", "portable"] + [a for o in SETTINGS for a in ("--set", o)]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    partial = mine / "stages" / "growth.partial.npz"
+    deadline = time.monotonic() + 120
+    while not partial.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    assert partial.exists(), "growth never checkpointed"
+    assert not (mine / "strands.npz").exists(), "the run finished before it was killed"
+    for f in mine.rglob("*"):            # whatever has a final name is whole
+        if f.suffix == ".npz" and not f.name.startswith("."):
+            with np.load(f) as z:
+                [z[k] for k in z.files]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "growth: resuming at segment" in r.stderr
+    got = hairocl.load_strands(mine)
+    assert np.array_equal(got.positions, s.positions, equal_nan=True)
+    assert np.array_equal(got.noise, s.noise)
+    assert not partial.exists() and not list(mine.rglob(".*.tmp"))
+
+
+def test_another_captures_results_are_refused(result, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    _, s, out = result
+    other = hairocl.synth.make_capture(tmp_path / "other", "small", progress=False, frames=2,
+                                       hairs=60, cameras=3, seed=5)
+    before = (out / "strands.npz").read_bytes()
+    with pytest.raises(ResultError, match="another capture"):
+        hairocl.reconstruct(hairocl.load_capture(other), _config(), "portable",
+                            progress=False, out=out)
+    r = CliRunner().invoke(main, ["reconstruct", str(other), str(out)])
+    assert r.exit_code == 2 and str(out) in r.output and "--force" in r.output
+    assert (out / "strands.npz").read_bytes() == before
+
+
+def test_unwritable_out_names_the_path(small_capture_dir, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    r = CliRunner().invoke(main, ["reconstruct", str(small_capture_dir), str(blocker / "out")])
+    assert r.exit_code == 2 and str(blocker) in r.output
+    r = CliRunner().invoke(main, ["reconstruct", str(small_capture_dir), str(blocker)])
+    assert r.exit_code == 2 and "is not a folder" in r.output
+
+
+def test_full_disk_keeps_what_was_written(result, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+    import hairocl.export
+    from hairocl.cli import main
+    cap, s, out = result
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    old_usd = (mine / "strands.usdc").read_bytes()
+
+    def full(path, *a, **k):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(hairocl.export, "write_usd", full)
+    args = ["reconstruct", str(cap.path), str(mine), "--device", "portable",
+            "--set", "run.animation=gif"] + [a for o in SETTINGS for a in ("--set", o)]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 2, r.output
+    assert f"{mine / 'strands.usdc'}: No space left on device" in r.output
+    assert (mine / "strands.usdc").read_bytes() == old_usd
+    assert np.array_equal(hairocl.load_strands(mine).positions, s.positions, equal_nan=True)
+    assert json.loads((mine / "report.json").read_text())["hairs_kept"] == len(s)
