@@ -79,6 +79,57 @@ class _Stages:
             self.folder.save(stage, self.hashes[stage], arrays)
 
 
+def prepare(capture: Capture, config: Config, rt, st: "_Stages", t: dict,
+            progress: bool = False) -> tuple:
+    """Maps, volume and roots (each loaded when its stamp matches): what growth reads."""
+    keep = config.run.keep_stages
+    t0 = time.perf_counter()
+    a = st.get("maps")
+    if a is None:
+        labels = segment(capture, config, progress=progress)
+        t["segment"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        theta, conf = orientation_stack(capture, labels, config, rt, progress)
+        st.put("maps", {"labels": labels, "theta": theta, "confidence": conf}, keep)
+        t["orientation"] = time.perf_counter() - t0
+    else:
+        labels, theta, conf = a["labels"], a["theta"], a["confidence"]
+        t["maps_loaded"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    a = st.get("volume")
+    if a is None:
+        volume = carve(capture, labels, config, rt, progress)
+        st.put("volume", volume.to_arrays(), keep)
+    else:
+        volume = Volume.from_arrays(a, capture.cameras)
+    t["volume"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    a = st.get("roots")
+    if a is None:
+        r = find_roots(capture, volume, labels, config, rt, maps=(theta[:1], conf[:1]))
+        st.put("roots", asdict(r), keep)
+    else:
+        r = Roots(**a)
+    t["roots"] = time.perf_counter() - t0
+    return labels, theta, conf, volume, r
+
+
+def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, config: Config,
+               rt, folder, stamp: str, progress: bool = False, log=lambda m: None,
+               name: str = "growth.partial") -> tuple[np.ndarray, np.ndarray]:
+    """Growth of these roots, checkpointed under OUT/stages/<name> and resumed from it."""
+    resume = save = None
+    if folder is not None:
+        resume = folder.load(name, stamp)
+        if resume is not None:
+            log(f"growth: resuming at segment {int(resume['segment']) + 1} from "
+                f"{folder.path(name)}")
+        save = lambda state: folder.save(name, stamp, state)  # noqa: E731
+    positions, count = grow(volume, r, theta, conf, config, rt, progress, resume, save,
+                            config.run.checkpoint_seconds)
+    return positions, count
+
+
 def reconstruct(capture: Capture, config: Config | None = None, device=None,
                 progress: bool = True, out: str | Path | None = None,
                 force: bool = False) -> Strands:
@@ -94,76 +145,74 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
     hashes = stage_hashes(capture, config) if folder is not None else {}
     log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     st = _Stages(folder, hashes, log)
-    keep = config.run.keep_stages
     t: dict[str, float] = {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        t0 = time.perf_counter()
-        a = st.get("maps")
-        if a is None:
-            labels = segment(capture, config, progress=progress)
-            t["segment"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            theta, conf = orientation_stack(capture, labels, config, rt, progress)
-            st.put("maps", {"labels": labels, "theta": theta, "confidence": conf}, keep)
-            t["orientation"] = time.perf_counter() - t0
-        else:
-            labels, theta, conf = a["labels"], a["theta"], a["confidence"]
-            t["maps_loaded"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        a = st.get("volume")
-        if a is None:
-            volume = carve(capture, labels, config, rt, progress)
-            st.put("volume", volume.to_arrays(), keep)
-        else:
-            volume = Volume.from_arrays(a, capture.cameras)
-        t["volume"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        a = st.get("roots")
-        if a is None:
-            r = find_roots(capture, volume, labels, config, rt, maps=(theta[:1], conf[:1]))
-            st.put("roots", asdict(r), keep)
-        else:
-            r = Roots(**a)
-        t["roots"] = time.perf_counter() - t0
+        labels, theta, conf, volume, r = prepare(capture, config, rt, st, t, progress)
         t0 = time.perf_counter()
         a = st.get("growth")
         if a is None:
-            resume = None
-            if folder is not None:
-                resume = folder.load(PARTIAL, hashes["growth"])
-                if resume is not None:
-                    log(f"growth: resuming at segment {int(resume['segment']) + 1} from "
-                        f"{folder.path(PARTIAL)}")
-            save = None
-            if folder is not None:
-                save = lambda s: folder.save(PARTIAL, hashes["growth"], s)  # noqa: E731
-            positions, count = grow(volume, r, theta, conf, config, rt, progress, resume, save,
-                                    config.run.checkpoint_seconds)
-            st.put("growth", {"positions": positions, "count": count}, keep)
+            positions, count = grow_stage(volume, r, theta, conf, config, rt, folder,
+                                          hashes.get("growth", ""), progress, log, PARTIAL)
+            st.put("growth", {"positions": positions, "count": count}, config.run.keep_stages)
             if folder is not None:
                 folder.drop(PARTIAL)
         else:
             positions, count = a["positions"], a["count"]
         t["growth"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        strands = finish(positions, count, config)
-        t["noise"] = time.perf_counter() - t0
     for w in caught:
         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    strands.frame_numbers = np.asarray(capture.frames)
-    strands.fps, strands.up = capture.fps, np.asarray(capture.up, float)
-    strands.report.update({
-        "capture": str(capture.path), "device": rt.name, "frames": capture.n_frames,
-        "cameras": capture.n_cameras, "roots": len(r), "roots_observed": int(r.observed.sum()),
-        "seconds": t, "peak_memory_bytes": peak_memory_bytes(),
-        "warnings": [f"{w.category.__name__}: {w.message}" for w in caught],
-        "stages_reused": st.reused, "stage_hashes": hashes, "config": config.to_dict()})
+    strands = conclude(capture, config, positions, count, r, rt.name, t,
+                       [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes)
     if folder is not None:
         t0 = time.perf_counter()
         write_result(strands, capture, folder.out, config, progress)
         t["outputs"] = time.perf_counter() - t0
     return strands
+
+
+def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.ndarray,
+             r: Roots, device_name: str, t: dict, warns: list, st, hashes: dict) -> Strands:
+    """Noise measure and removal, capture metadata and the report."""
+    t0 = time.perf_counter()
+    strands = finish(positions, count, config)
+    t["noise"] = time.perf_counter() - t0
+    strands.frame_numbers = np.asarray(capture.frames)
+    strands.fps, strands.up = capture.fps, np.asarray(capture.up, float)
+    strands.report.update({
+        "capture": str(capture.path), "device": device_name, "frames": capture.n_frames,
+        "cameras": capture.n_cameras, "roots": len(r), "roots_observed": int(r.observed.sum()),
+        "seconds": t, "peak_memory_bytes": peak_memory_bytes(), "warnings": warns,
+        "stages_reused": st.reused if st is not None else [], "stage_hashes": hashes,
+        "config": config.to_dict()})
+    return strands
+
+
+def outputs_stamp(hashes: dict, config: Config) -> str:
+    """What a finished result folder's report.json carries as outputs_hash."""
+    import hashlib
+    import json
+    return hashlib.sha256(json.dumps([hashes, config.to_dict()], sort_keys=True).encode()
+                          ).hexdigest()[:16]
+
+
+def is_finished(capture: Capture, out: str | Path, config: Config) -> bool:
+    """Whether OUT already holds this run's complete result (nothing would be recomputed)."""
+    import json
+    from .resume import stage_hashes
+    rp = Path(out) / "report.json"
+    if not rp.is_file():
+        return False
+    try:
+        rep = json.loads(rp.read_text())
+    except ValueError:
+        return False
+    hashes = stage_hashes(capture, config)
+    if rep.get("outputs_hash") != outputs_stamp(hashes, config):
+        return False
+    fm = [f.strip() for f in config.run.formats.split(",") if f.strip()]
+    names = {"data": "strands.npz", "usd": "strands.usdc", "ply": "strands.ply"}
+    return all((Path(out) / names[f]).is_file() for f in fm if f in names)
 
 
 def output_files(out: Path, strands: Strands, config: Config) -> list[Path]:
@@ -191,8 +240,7 @@ def write_result(strands: Strands, capture: Capture, out: str | Path, config: Co
     bad = [f for f in fm if f not in FORMATS]
     if bad:
         raise ValueError(f"run.formats: unknown format {bad[0]!r} (known: {', '.join(FORMATS)})")
-    stamp = hashlib.sha256(json.dumps([strands.report.get("stage_hashes"), config.to_dict()],
-                                      sort_keys=True).encode()).hexdigest()[:16]
+    stamp = outputs_stamp(strands.report.get("stage_hashes") or {}, config)
     strands.report["outputs_hash"] = stamp
     rp = out / "report.json"
     if rp.is_file() and all(p.is_file() for p in output_files(out, strands, config)):

@@ -35,6 +35,11 @@ class Roots:
     def __len__(self) -> int:
         return len(self.positions)
 
+    def take(self, idx) -> "Roots":
+        """The roots at idx (a slice or indices), in that order."""
+        return Roots(*(np.asarray(getattr(self, f))[idx] for f in
+                       ("positions", "directions", "normals", "sphere", "camera", "observed")))
+
 
 def saff_kuijlaars(n: int) -> np.ndarray:
     """n nearly evenly spread unit vectors (Saff & Kuijlaars 1997), z from -1 to 1."""

@@ -1,0 +1,148 @@
+"""The batch host: manifests, the local pool (two PoCL workers), a spread capture, a
+killed worker, retries of a failing capture, skipping finished work, and Ray."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hairocl
+from hairocl.host import ManifestError, load_manifest, run_batch, summary_table
+
+SET = {"roots.count": 400, "growth.max_length": 0.1, "run.animation": "none"}
+
+
+def _manifest(folder: Path, entries: list[dict], retries: int = 1) -> Path:
+    lines = [f"retries = {retries}"]
+    for e in entries:
+        lines += ["[[capture]]", f'path = "{e["path"]}"', f'out = "{e["out"]}"']
+        if e.get("spread"):
+            lines.append("spread = true")
+        lines.append("[capture.set]")
+        lines += [f'"{k}" = {v!r}'.replace("'", '"') for k, v in SET.items()]
+    p = folder / "batch.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.fixture(scope="module")
+def captures(tmp_path_factory):
+    """Two tiny captures and each one's single-run strands (the reference)."""
+    root = tmp_path_factory.mktemp("batch")
+    refs = []
+    for i in range(2):
+        path = hairocl.synth.make_capture(root / f"cap{i}", "small", progress=False, frames=2,
+                                          hairs=120, cameras=4, seed=11 + i)
+        cfg = hairocl.Config().with_overrides(SET)
+        refs.append(hairocl.reconstruct(hairocl.load_capture(path), cfg, "portable",
+                                        progress=False))
+    return root, refs
+
+
+def _same(out: Path, ref) -> None:
+    got = hairocl.load_strands(out)
+    assert np.array_equal(got.root_index, ref.root_index)
+    np.testing.assert_allclose(got.positions, ref.positions, atol=1e-6, rtol=0)
+    assert np.array_equal(np.isnan(got.positions), np.isnan(ref.positions))
+
+
+def _setup(tmp_path: Path, root: Path, spread=(False, False)) -> Path:
+    for i in range(2):
+        os.symlink(root / f"cap{i}", tmp_path / f"cap{i}")
+    return _manifest(tmp_path, [{"path": f"cap{i}", "out": f"out/cap{i}", "spread": spread[i]}
+                                for i in range(2)])
+
+
+def test_manifest_errors(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text('[[capture]]\npath = "a"\n')
+    with pytest.raises(ManifestError, match=r"m.toml: \[\[capture\]\] #1: 'out'"):
+        load_manifest(m)
+    m.write_text('[[capture]]\npath = "a"\nout = "o"\ncolour = 1\n')
+    with pytest.raises(ManifestError, match="unknown key 'colour'"):
+        load_manifest(m)
+    m.write_text('[[capture]]\npath = "a"\nout = "o"\n[[capture]]\npath = "b"\nout = "o"\n')
+    with pytest.raises(ManifestError, match="also capture #1's"):
+        load_manifest(m)
+    m.write_text('[[capture]]\npath = "a"\nout = "o"\n[capture.set]\n"growth.nope" = 1\n')
+    with pytest.raises(ManifestError, match="has no parameter 'nope'"):
+        load_manifest(m)
+    m.write_text('[[capture]]\npath = "sub/a"\nout = "../o"\n')
+    job = load_manifest(m).jobs[0]
+    assert job.path == (tmp_path / "sub" / "a").resolve() and job.out == tmp_path.parent / "o"
+    with pytest.raises(ManifestError, match="file is missing"):
+        load_manifest(tmp_path / "none.toml")
+
+
+def test_local_pool_matches_single_runs_and_skips_after(captures, tmp_path):
+    root, refs = captures
+    m = _setup(tmp_path, root, spread=(False, True))
+    seen = []
+    out = run_batch(m, "local", ["portable", "portable"], progress=False,
+                    on_event=lambda kind, task, info: seen.append((kind, task.kind)))
+    assert [o.status for o in out] == ["done", "done"], summary_table(out)
+    for i in range(2):
+        _same(tmp_path / "out" / f"cap{i}", refs[i])
+    assert ("done", "grow") in seen and ("done", "prepare") in seen   # cap1 was spread
+    spread = hairocl.load_strands(tmp_path / "out" / "cap1").report["spread"]
+    assert len(spread["ranges"]) >= 2
+    again = run_batch(m, "local", ["portable", "portable"], progress=False)
+    assert [o.status for o in again] == ["skipped", "skipped"]
+
+
+def test_a_killed_worker_is_replaced_and_its_capture_completes(captures, tmp_path):
+    root, refs = captures
+    m = _setup(tmp_path, root)
+    killed = []
+
+    def on_event(kind, task, info):
+        if kind == "start" and not killed and task.job.index == 0:
+            eng, w = info
+            pid = eng.pid(w)
+            killed.append(pid)
+            threading.Timer(1.5, os.kill, (pid, signal.SIGKILL)).start()
+
+    out = run_batch(m, "local", ["portable", "portable"], progress=False, on_event=on_event)
+    assert [o.status for o in out] == ["done", "done"], summary_table(out)
+    assert out[0].attempts == 2 and "exit code -9" in out[0].errors[0]
+    for i in range(2):
+        _same(tmp_path / "out" / f"cap{i}", refs[i])
+
+
+def test_a_failing_capture_is_retried_and_the_others_go_on(captures, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    root, refs = captures
+    shutil.copytree(root / "cap0", tmp_path / "broken")
+    (tmp_path / "broken" / "cameras.json").write_text("{ not json")
+    os.symlink(root / "cap1", tmp_path / "cap1")
+    m = _manifest(tmp_path, [{"path": "broken", "out": "out/broken"},
+                             {"path": "cap1", "out": "out/cap1"}], retries=2)
+    r = CliRunner().invoke(main, ["batch", str(m), "--device", "portable", "--workers", "2"])
+    assert r.exit_code == 1, r.output
+    import re
+    assert re.search(r"^broken\s+failed\s+3\s", r.output, re.M), r.output
+    assert re.search(r"^cap1\s+done\s+1\s", r.output, re.M), r.output
+    assert "cameras.json: not valid JSON" in r.output
+    _same(tmp_path / "out" / "cap1", refs[1])
+
+
+@pytest.mark.slow
+def test_ray_local_cluster_matches_single_runs(captures, tmp_path):
+    ray = pytest.importorskip("ray")
+    root, refs = captures
+    m = _setup(tmp_path, root, spread=(True, False))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        out = run_batch(m, "ray", ["portable", "portable"], progress=False)
+    finally:
+        ray.shutdown()
+    assert [o.status for o in out] == ["done", "done"], summary_table(out)
+    for i in range(2):
+        _same(tmp_path / "out" / f"cap{i}", refs[i])
