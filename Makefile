@@ -14,18 +14,24 @@ $(BIN)/hairocl: pyproject.toml
 
 venv: $(BIN)/hairocl
 
-# Demo: a small synthetic capture, every stage that exists so far, and a preview picture.
+# Demo: a small synthetic capture, reconstructed end to end, its previews and its accuracy.
 demo: venv
 	$(BIN)/hairocl devices
 	$(BIN)/hairocl synth $(DEMO)/capture --preset small
 	$(BIN)/hairocl info $(DEMO)/capture
-	$(BIN)/hairocl sheet $(DEMO)/capture $(DEMO)/preview.png --labels --columns 3
-	$(BIN)/hairocl maps $(DEMO)/capture $(DEMO)/result
+	$(BIN)/hairocl sheet $(DEMO)/capture $(DEMO)/views.png --labels --columns 3
+	$(BIN)/hairocl maps $(DEMO)/capture $(DEMO)/maps
 	$(BIN)/hairocl reconstruct $(DEMO)/capture $(DEMO)/result
 	$(BIN)/hairocl evaluate $(DEMO)/result $(DEMO)/capture --json $(DEMO)/result/evaluation.json
-	@echo "demo results: $(DEMO)/capture (synthetic capture), $(DEMO)/preview.png (views and masks),"
-	@echo "  $(DEMO)/result/maps and masks, $(DEMO)/result/previews/orientation_frame0.png (orientation),"
-	@echo "  $(DEMO)/result/strands.npz, report.json and evaluation.json (reconstruction)"
+	@echo
+	@echo "demo results in $(DEMO)/:"
+	@echo "  capture/                    the synthetic capture (views, masks, ground truth)"
+	@echo "  views.png                   every view of frame 0 with its labels"
+	@echo "  maps/previews/              orientation maps of frame 0"
+	@echo "  result/previews/            strands over every view (overlay_*.png), from a new view"
+	@echo "                              (newview_*.png), animated (strands.mp4)"
+	@echo "  result/strands.usdc         open in usdview, Houdini or Blender; hair/*.hair, strands.ply"
+	@echo "  result/evaluation.json      the figures printed above; report.json: timings, counts"
 
 test: venv
 	$(BIN)/python -m pytest -q -ra

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("orientation", "volume", "growth")
+STAGES = ("orientation", "volume", "growth", "reconstruct", "scale")
+ALL = ("orientation", "volume", "growth")   # what `all` runs; reconstruct and scale take minutes
 
 
 def timed(fn, repeats: int = 3, warmup: int = 1) -> tuple[float, float]:
@@ -250,6 +251,89 @@ def bench_growth(size: str, device) -> list[dict]:
              "params": params | {"spread_s": spread}}]
 
 
+def _capture(size: str, work: Path, frames: int | None = None) -> Path:
+    """The preset's synthetic capture under work/ (made once, reused by later runs)."""
+    import hairocl
+    name = f"{size}-f{frames}" if frames else size
+    path = work / name
+    if not (path / "capture.toml").is_file():
+        t0 = time.perf_counter()
+        hairocl.synth.make_capture(path, size, frames=frames) if frames else \
+            hairocl.synth.make_capture(path, size)
+        print(f"synth {name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return path
+
+
+def bench_reconstruct(size: str, device, work: Path) -> list[dict]:
+    """The whole pipeline on the preset's capture: seconds per stage, end to end, peak host
+    memory, and the accuracy of DESIGN.md (frame 0 measured at paper size, which takes a
+    minute per frame), beside the growth kernel against SciPy in the same run."""
+    import hairocl
+    from hairocl.evaluate import evaluate
+    cap = hairocl.load_capture(_capture(size, work))
+    recs = bench_growth(size, device)
+    t0 = time.perf_counter()
+    s = hairocl.reconstruct(cap, device=device, progress=True)
+    total = time.perf_counter() - t0
+    rep = s.report
+    dev = rep["device"]
+    params = {"capture": cap.name, "frames": cap.n_frames, "cameras": cap.n_cameras,
+              "roots": rep["roots"], "hairs": rep["hairs_kept"],
+              "peak_memory_GB": rep["peak_memory_bytes"] / 1e9}
+    recs.append({"stage": "reconstruct", "metric": "end to end", "unit": "s", "ours": total,
+                 "peer": 600.0 if size == "paper" else None,
+                 "peer_name": "target (10 min)" if size == "paper" else "",
+                 "ratio": None, "device": dev, "params": params})
+    for k, v in rep["seconds"].items():
+        recs.append({"stage": "reconstruct", "metric": f"stage {k}", "unit": "s", "ours": v,
+                     "peer": None, "peer_name": "", "ratio": None, "device": dev, "params": {}})
+    frames = [0] if size == "paper" else None
+    t0 = time.perf_counter()
+    m = evaluate(s, cap, frames)
+    for k in ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "f1@2mm,20deg",
+              "f1@4mm,40deg", "angle_error_deg", "length_ratio", "drift_mm", "jitter_mm",
+              "jitter_truth_mm"):
+        if k in m:
+            target = {"f1@3mm,30deg": 0.8, "drift_mm": 0.5}.get(k)
+            recs.append({"stage": "accuracy", "metric": k, "unit": "", "ours": m[k],
+                         "peer": target, "peer_name": "target" if target else "",
+                         "ratio": None, "device": dev,
+                         "params": {"frames_measured": frames or "all",
+                                    "seconds": time.perf_counter() - t0}})
+    return recs
+
+
+def bench_scale(size: str, device, work: Path) -> list[dict]:
+    """Growth time per hair x frame x segment from 1,000 to 100,000 hairs over 30 frames, and
+    each size's peak memory: one capture prepared once (small views, 30 frames), its roots
+    repeated with sub-millimetre jitter to each count, each count grown in a fresh process."""
+    import subprocess
+    import hairocl
+    from hairocl.reconstruct import prepare, _Stages
+    from hairocl.resume import ResultFolder, stage_hashes
+    cap = hairocl.load_capture(_capture("small", work, frames=30))
+    cfg = hairocl.Config().with_overrides(["growth.max_length=0.008"])   # 10 segments
+    out = work / "scale-stages"
+    folder = ResultFolder(out, cap, force=True)
+    st = _Stages(folder, stage_hashes(cap, cfg), lambda m: None)
+    prepare(cap, cfg, hairocl.get_runtime(device), st, {}, progress=True)
+    counts = [1000, 3000, 10000, 30000, 100000] if size == "paper" else [1000, 3000, 10000]
+    recs = []
+    for n in counts:
+        cmd = [sys.executable, "-m", "bench.scale_worker", str(cap.path), str(out), str(n),
+               str(device or "")]
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).parents[1])
+        if r.returncode != 0:
+            raise RuntimeError(r.stderr[-3000:])
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        print(f"scale {n}: {res}", file=sys.stderr)
+        recs.append({"stage": "scale", "metric": f"growth, {n} hairs x 30 frames",
+                     "unit": "us/hair-frame-segment", "ours": res["us_per_step"], "peer": None,
+                     "peer_name": "", "ratio": None, "device": res["device"],
+                     "params": res})
+    return recs
+
+
 def _peak_flops(rt) -> float:
     """A nominal peak: compute units x clock x 32 flop/cycle (AVX2 FMA, two ports) on CPUs,
     x 256 on GPUs (a CUDA SM: 128 FP32 lanes x 2); a floor, not a promise."""
@@ -264,12 +348,19 @@ def main(argv=None) -> int:
     ap.add_argument("--size", choices=("small", "paper"), default="small")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--device")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/hairocl-bench"),
+                    help="where reconstruct and scale keep their synthetic captures")
     a = ap.parse_args(argv)
-    stages = STAGES if a.stage == "all" else (a.stage,)
+    stages = ALL if a.stage == "all" else (a.stage,)
     recs = []
     for s in stages:
-        recs += {"orientation": bench_orientation, "volume": bench_volume,
-                 "growth": bench_growth}[s](a.size, a.device)
+        if s in ("reconstruct", "scale"):
+            a.work.mkdir(parents=True, exist_ok=True)
+            recs += {"reconstruct": bench_reconstruct, "scale": bench_scale}[s](
+                a.size, a.device, a.work)
+        else:
+            recs += {"orientation": bench_orientation, "volume": bench_volume,
+                     "growth": bench_growth}[s](a.size, a.device)
     print(f"{'stage':12} {'metric':50} {'unit':10} {'ours':>12} {'peer':>12} {'ratio':>8}  peer")
     for r in recs:
         f = lambda v: "" if v is None else f"{v:12.4g}"  # noqa: E731

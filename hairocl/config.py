@@ -94,6 +94,8 @@ class RootsConfig:
                                        "heuristic alone ('heuristic')")
     brow_elevation: float = _p(20.0, "deg", "the brow: elevation above the horizontal through "
                                             "the scalp centre (ALGORITHM.md leaves it unnamed)")
+    unfaced: bool = _p(False, "flag", "keep candidates in the scalp region that no camera faces "
+                                      "(no mask can say hair or not there)")
 
 
 @dataclass
@@ -117,6 +119,17 @@ class GrowthConfig:
     stop: str = _p("band", "-", "'band' (default: fraction or depth out) or 'paper' (any frame out)")
     stop_fraction: float = _p(0.3, "1", "band rule: stop when more than this share of frames is out")
     stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside")
+    hair_stop: float = _p(0.5, "1", "a tip also counts as out in a frame when fewer than this "
+                                    "share of the cameras seeing it label it hair (the hull holds "
+                                    "the head and neck too: hairs ran on past their ends into "
+                                    "them); 0 turns the test off (the paper has none)")
+    unobserved_stop: float = _p(0.8, "1", "stop a hair when, over the last unobserved_length, this "
+                                          "share of its (segment, frame) tips had no observed "
+                                          "orientation: past that it only extrapolates (hairs "
+                                          "ran on past their ends); 1.01 turns it off (the paper)")
+    unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule")
+    hair_stop_every: int = _p(2, "segments", "how often the hair-label test runs (it costs a "
+                                             "projection per camera on the host)")
     max_length: float = _p(0.6, "m", "length limit of one hair")
     max_iterations: int = _p(20, "count", "Levenberg-Marquardt iterations per segment")
     tolerance: float = _p(1e-6, "1", "relative energy decrease that ends the iterations")
@@ -130,6 +143,9 @@ class NoiseConfig:
 
     threshold: float = _p(-1.0, "1/m", "E_N threshold; negative means median + mad_k x MAD")
     mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation")
+    min_length: float = _p(10e-3, "m", "median and MAD are taken over hairs at least this long: "
+                                       "E_N grows with length, and a crowd of stubs (roots in "
+                                       "unseen places) drove the threshold to zero")
 
 
 @dataclass

@@ -35,22 +35,25 @@ def _points(pos: np.ndarray, count=None) -> tuple[np.ndarray, np.ndarray, np.nda
     return np.concatenate(pts), np.concatenate(tans), np.concatenate(ids)
 
 
-def _matched(a_pts, a_tan, b_tree, b_tan, dist, ang, k: int = 32) -> np.ndarray:
-    """For each point of a: is there a point of b within dist whose line is within ang?
+def _matched(a_pts, a_tan, b_tree, b_tan, thresholds=THRESHOLDS, k: int = 32) -> list:
+    """For each threshold (dist, ang) and each point of a: is there a point of b within dist
+    whose line is within ang? One neighbour query at the largest distance serves all.
 
     The k nearest neighbours within dist are checked (vectorized); at 1 mm spacing and
     up to 4 mm, more than k candidates only occur where many strands cross, where one of
     the k nearest nearly always matches already.
     """
-    if len(a_pts) == 0:
-        return np.zeros(0, bool)
+    if len(a_pts) == 0 or b_tree is None:
+        return [np.zeros(len(a_pts), bool) for _ in thresholds]
     k = min(k, b_tree.n)
-    d, idx = b_tree.query(a_pts, k=k, distance_upper_bound=dist)
+    dmax = max(d for d, _ in thresholds)
+    d, idx = b_tree.query(a_pts, k=k, distance_upper_bound=dmax, workers=-1)
     d, idx = d.reshape(len(a_pts), -1), idx.reshape(len(a_pts), -1)
     valid = np.isfinite(d)
     safe = np.where(valid, idx, 0)
-    cos = np.abs(np.einsum("nkc,nc->nk", b_tan[safe], a_tan))
-    return np.any(valid & (cos >= np.cos(np.radians(ang))), axis=1)
+    cos = np.abs(np.einsum("nkc,nc->nk", b_tan[safe], a_tan, optimize=True)).astype(np.float32)
+    return [np.any(valid & (d <= dist) & (cos >= np.cos(np.radians(ang))), axis=1)
+            for dist, ang in thresholds]
 
 
 def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
@@ -73,10 +76,12 @@ def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
         seen = seen_by_masks(capture, gp, k).sum(axis=1) >= 2
         gp_s, gt_s = gp[seen], gtan[seen]
         gtree, rtree = cKDTree(gp), cKDTree(rp) if len(rp) else None
-        for d, a in THRESHOLDS:
+        mp = _matched(rp, rt, gtree, gtan)
+        mr = _matched(gp_s, gt_s, rtree, rt)
+        for (d, a), pm, rm in zip(THRESHOLDS, mp, mr):
             key = f"@{int(d * 1e3)}mm,{int(a)}deg"
-            p = _matched(rp, rt, gtree, gtan, d, a).mean() if len(rp) else 0.0
-            r = _matched(gp_s, gt_s, rtree, rt, d, a).mean() if rtree is not None and len(gp_s) else 0.0
+            p = pm.mean() if len(pm) else 0.0
+            r = rm.mean() if len(rm) else 0.0
             res["precision" + key].append(p)
             res["recall" + key].append(r)
             res["f1" + key].append(2 * p * r / (p + r) if p + r > 0 else 0.0)

@@ -116,7 +116,8 @@ def prepare(capture: Capture, config: Config, rt, st: "_Stages", t: dict,
 
 def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, config: Config,
                rt, folder, stamp: str, progress: bool = False, log=lambda m: None,
-               name: str = "growth.partial") -> tuple[np.ndarray, np.ndarray]:
+               name: str = "growth.partial", labels: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Growth of these roots, checkpointed under OUT/stages/<name> and resumed from it."""
     resume = save = None
     if folder is not None:
@@ -126,7 +127,7 @@ def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, co
                 f"{folder.path(name)}")
         save = lambda state: folder.save(name, stamp, state)  # noqa: E731
     positions, count = grow(volume, r, theta, conf, config, rt, progress, resume, save,
-                            config.run.checkpoint_seconds)
+                            config.run.checkpoint_seconds, labels=labels)
     return positions, count
 
 
@@ -153,7 +154,8 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
         a = st.get("growth")
         if a is None:
             positions, count = grow_stage(volume, r, theta, conf, config, rt, folder,
-                                          hashes.get("growth", ""), progress, log, PARTIAL)
+                                          hashes.get("growth", ""), progress, log, PARTIAL,
+                                          labels)
             st.put("growth", {"positions": positions, "count": count}, config.run.keep_stages)
             if folder is not None:
                 folder.drop(PARTIAL)

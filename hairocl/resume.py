@@ -40,12 +40,18 @@ def _digest_file(h, path: Path) -> None:
             h.update(block)
 
 
+OUTPUT_ONLY = {"cli.py", "export.py", "preview.py", "evaluate.py", "accuracy.py"}
+
+
 def code_version() -> str:
-    """A hash of hairocl's Python and OpenCL sources: new code never reuses old stages."""
+    """A hash of the sources that make stage outputs (hairocl's stage modules and kernels;
+    not the writers, previews, measures or CLI): new code never reuses old stages."""
     from .device import kernel_dir
     h = hashlib.sha256()
     here = Path(__file__).parent
-    for p in sorted(here.rglob("*.py")) + sorted(Path(kernel_dir()).glob("*.[ch]*")):
+    for p in sorted(here.glob("*.py")) + sorted(Path(kernel_dir()).glob("*.[ch]*")):
+        if p.name in OUTPUT_ONLY:
+            continue
         h.update(p.name.encode())
         _digest_file(h, p)
     return h.hexdigest()[:16]

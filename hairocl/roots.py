@@ -169,7 +169,7 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
         px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
         hair[sel] = labels[j, 0][px[:, 1], px[:, 0]] == HAIR
-    keep &= hair
+    keep &= hair | ((cam_of < 0) & cfg.unfaced)
     sp = sphere[ray_idx][keep]
     pos, nrm = locs[keep], normals[keep]
     dirs = heuristic_directions(sp, up, capture.face)

@@ -164,17 +164,54 @@ def noise_measure(positions: np.ndarray, point_count: np.ndarray, ls: float) -> 
     return (mag / (ls * (l + 1))).sum(axis=1)
 
 
-def noise_threshold(noise: np.ndarray, cfg: NoiseConfig) -> float:
-    """The configured threshold, or median + mad_k x MAD of the capture's hairs."""
+def noise_threshold(noise: np.ndarray, cfg: NoiseConfig, lengths: np.ndarray | None = None
+                    ) -> float:
+    """The configured threshold, or median + mad_k x MAD of the capture's hairs (those at
+    least cfg.min_length long, when lengths are given and any is)."""
     if cfg.threshold >= 0 or len(noise) == 0:
         return float(cfg.threshold) if cfg.threshold >= 0 else float("inf")
+    if lengths is not None and np.any(lengths >= cfg.min_length):
+        noise = noise[lengths >= cfg.min_length]
     med = float(np.median(noise))
     return med + cfg.mad_k * float(np.median(np.abs(noise - med)))
 
 
-def _stop(ld_new: np.ndarray, cfg: GrowthConfig) -> np.ndarray:
+def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: float
+             ) -> np.ndarray:
+    """bool [n, F]: the tip is not hair in that frame, by the labels of the cameras that see
+    it (fewer than min_share of them say hair; unseen tips are never 'not hair').
+
+    points: [n, F, 3]; labels: uint8 [C, F, H, W] (2 = hair).
+    """
+    n, F = points.shape[:2]
+    out = np.zeros((n, F), bool)
+    C = labels.shape[0]
+    for k in range(F):
+        p = points[:, k]
+        vis = volume.visible(p, k)[:, :C]
+        hair = np.zeros((n, C), bool)
+        for j, cam in enumerate(volume.cameras[:C]):
+            uv = cam.project(p)
+            with np.errstate(invalid="ignore"):
+                u = np.rint(uv[:, 0])
+                v = np.rint(uv[:, 1])
+            inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & \
+                (u < labels.shape[3]) & (v < labels.shape[2])
+            lab = np.zeros(n, np.uint8)
+            lab[inside] = labels[j, k, v[inside].astype(int), u[inside].astype(int)]
+            hair[:, j] = lab == 2
+        seen = vis.sum(axis=1)
+        share = (hair & vis).sum(axis=1) / np.maximum(seen, 1)
+        out[:, k] = (seen > 0) & (share < min_share)
+    return out
+
+
+def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = None
+          ) -> np.ndarray:
     """Which hairs stop: the paper's any-frame-out rule, or the band rule (ALGORITHM.md)."""
     out = ld_new < 0
+    if off_hair is not None:
+        out = out | off_hair
     if cfg.stop == "paper":
         return out.any(axis=1)
     if cfg.stop != "band":
@@ -182,14 +219,26 @@ def _stop(ld_new: np.ndarray, cfg: GrowthConfig) -> np.ndarray:
     return (out.mean(axis=1) > cfg.stop_fraction) | (ld_new < -cfg.stop_depth).any(axis=1)
 
 
+def growth_machinery(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
+                     config: Config | None = None, device=None) -> tuple:
+    """The observer (map pyramids on the device) and the segment step (fields on the device):
+    built once per capture, whatever the number of hairs."""
+    cfg = (config or Config()).growth
+    F = volume.occupancy.shape[0]
+    return Observer(volume, theta, confidence, cfg, device), SegmentStep(volume, F, cfg, device)
+
+
 def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray,
          config: Config | None = None, device=None, progress: bool = True,
-         resume: dict | None = None, checkpoint=None, checkpoint_seconds: float = -1.0) -> tuple:
+         resume: dict | None = None, checkpoint=None, checkpoint_seconds: float = -1.0,
+         machinery: tuple | None = None, labels: np.ndarray | None = None) -> tuple:
     """Grow every root's hair; returns positions [R, F, P, 3] and point counts [R].
 
     theta, confidence: [F, C, H, W] orientation maps of every frame and camera.
     checkpoint(state) is called every checkpoint_seconds (0: every segment) with the loop's
     state; passing that state back as resume continues where it stopped, bit for bit.
+    machinery: (Observer, SegmentStep) of growth_machinery, to reuse their device uploads.
+    labels: [C, F, H, W] segmentation, for the hair-label stop test (growth.hair_stop).
     """
     import time
     cfg = (config or Config()).growth
@@ -197,8 +246,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     R = len(roots)
     ls = cfg.segment_length
     max_seg = max(1, int(np.floor(cfg.max_length / ls)))
-    obs = Observer(volume, theta, confidence, cfg, device)
-    step = SegmentStep(volume, F, cfg, device)
+    obs, step = machinery or growth_machinery(volume, theta, confidence, config, device)
     if resume is not None:
         tips, prev = resume["tips"].copy(), resume["prev"].copy()
         count, active = resume["count"].copy(), resume["active"].copy()
@@ -211,6 +259,11 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         count = np.ones(R, np.int32)
         active = np.arange(R)
         first = 1
+    window = max(1, int(round(cfg.unobserved_length / ls)))
+    if resume is not None and "missing" in resume:
+        missing = resume["missing"].copy()
+    else:
+        missing = np.zeros((R, window), np.float32)   # share of frames unobserved, last segments
     bar = None
     if progress:
         from tqdm import tqdm
@@ -226,7 +279,13 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         d, _, _, ld_new = step(P, pd, o, has_o, np.full(n, (l - 1) * ls), np.full(n, l),
                                with_ld=True)
         new = P + ls * d
-        stop = _stop(ld_new, cfg)
+        off = None
+        if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:
+            off = not_hair(volume, labels, new, cfg.hair_stop)
+        stop = _stop(ld_new, cfg, off)
+        missing[active, l % window] = 1.0 - has_o.mean(axis=1)
+        if cfg.unobserved_stop <= 1.0 and l >= window:
+            stop |= missing[active].mean(axis=1) >= cfg.unobserved_stop
         keep = ~stop
         grow_idx = active[keep]
         layer = np.full((R, F, 3), np.nan, np.float32)
@@ -242,7 +301,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         if checkpoint is not None and checkpoint_seconds >= 0 and len(active) and \
                 time.monotonic() - last_save >= checkpoint_seconds:
             checkpoint({"segment": np.int64(l), "tips": tips, "prev": prev, "count": count,
-                        "active": active, "positions": np.stack(chunks, axis=2)})
+                        "active": active, "positions": np.stack(chunks, axis=2),
+                        "missing": missing})
             last_save = time.monotonic()
     if bar:
         bar.close()
@@ -254,7 +314,7 @@ def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = Non
     """Noise measure and removal (Eq. 10); hairs of a single point are dropped too."""
     cfg = config or Config()
     noise = noise_measure(positions.astype(np.float64), count, cfg.growth.segment_length)
-    thr = noise_threshold(noise, cfg.noise)
+    thr = noise_threshold(noise, cfg.noise, (count - 1) * cfg.growth.segment_length)
     keep = (noise <= thr) & (count >= 2)
     idx = np.nonzero(keep)[0]
     P = int(count[idx].max()) if len(idx) else 1

@@ -61,16 +61,17 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
     if task.kind == "prepare":
         st = _Stages(folder, hashes, lambda m: None)
         t: dict = {}
-        _, theta, conf, volume, r = prepare(capture, config, rt, st, t)
+        labels, theta, conf, volume, r = prepare(capture, config, rt, st, t)
         out = {"roots": len(r), "seconds": time.perf_counter() - t0, "stage_seconds": t,
                "device": rt.name}
         if shared is not None:                       # Ray: into the object store
-            out["arrays"] = {"theta": theta, "confidence": conf, "roots": r.__dict__,
+            out["arrays"] = {"theta": theta, "confidence": conf, "labels": labels,
+                             "roots": r.__dict__,
                              "volume": volume.to_arrays()}
         return out
     if task.kind == "grow":
         if shared is not None:
-            theta, conf = shared["theta"], shared["confidence"]
+            theta, conf, labels = shared["theta"], shared["confidence"], shared["labels"]
             volume = Volume.from_arrays(shared["volume"], capture.cameras)
             r = Roots(**shared["roots"])
         else:
@@ -80,6 +81,7 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
                 raise RuntimeError(f"{folder.path(missing[0])}: missing or stale (the capture "
                                    f"or its parameters changed since it was prepared)")
             theta, conf = a["maps"]["theta"], a["maps"]["confidence"]
+            labels = a["maps"]["labels"]
             volume = Volume.from_arrays(a["volume"], capture.cameras)
             r = Roots(**a["roots"])
         stamp = hashes["growth"] + f":{task.lo}-{task.hi}"
@@ -87,7 +89,8 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
         a = folder.load(name, stamp)
         if a is None:
             pos, count = grow_stage(volume, r.take(slice(task.lo, task.hi)), theta, conf,
-                                    config, rt, folder, stamp, name=name + ".partial")
+                                    config, rt, folder, stamp, name=name + ".partial",
+                                    labels=labels)
             folder.save(name, stamp, {"positions": pos, "count": count})
             folder.drop(name + ".partial")
         return {"hairs": task.hi - task.lo, "seconds": time.perf_counter() - t0,

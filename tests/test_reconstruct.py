@@ -1,9 +1,5 @@
-"""End to end on the small preset: the result contract, the noise measure, the CLI.
-
-The accuracy targets of issue 5 (precision >= 0.6 at (3 mm, 30 deg), length ratio 0.7-1.3)
-are not met yet and are measured by `hairocl evaluate`, not asserted here; this file
-checks that the pipeline runs and that its output keeps the contract.
-"""
+"""End to end on the small preset: accuracy with the default parameters, the result
+contract, the noise measure, a static capture, the CLI."""
 
 from __future__ import annotations
 
@@ -45,6 +41,20 @@ def test_strands_keep_the_contract(result, tmp_path):
     rep = json.loads((out / "report.json").read_text())
     assert set(rep["seconds"]) == {"segment", "orientation", "volume", "roots", "growth", "noise"}
     assert rep["hairs_kept"] == H and "config" in rep and rep["device"]
+
+
+@pytest.mark.slow
+def test_default_reconstruction_is_accurate(small_capture_dir):
+    """Issue 5's floor on the small preset (3,000 strands, 5 views, 240x180, 4 frames), with
+    every parameter at its default: precision at (3 mm, 30 deg) >= 0.6 and a median length
+    within 30% of the truth's (measured 0.70 and 0.94 when this test was written)."""
+    cap = hairocl.load_capture(small_capture_dir)
+    s = hairocl.reconstruct(cap, device="portable", progress=False)
+    m = hairocl.evaluate(s, cap)
+    assert m["precision@3mm,30deg"] >= 0.6, m
+    assert 0.7 <= m["length_ratio"] <= 1.3, m
+    assert m["recall@3mm,30deg"] >= 0.3, m
+    assert m["jitter_mm"] <= 3 * m["jitter_truth_mm"], m
 
 
 def test_roots_stay_on_the_scalp_in_every_frame(result):

@@ -29,8 +29,8 @@ __all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "make_capture", "EllipsoidH
 class SynthSpec:
     """Everything that determines a synthetic capture."""
 
-    hairs: int = 300
-    frames: int = 4
+    hairs: int = 3000               # small preset: 300 strands left most of a 240x180 view's
+    frames: int = 4                 # hair region bare, unlike any real head of hair
     style: str = "straight"
     rig: str = "paper"
     cameras: int = 5
