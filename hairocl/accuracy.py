@@ -73,6 +73,28 @@ def seen_by_masks(capture: Capture, points: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+HAIR_DEPTH_TOL = 3e-3   # m: a true point within this of the nearest hair along its pixel is seen
+
+
+def seen_by_views(capture: Capture, points: np.ndarray, k: int,
+                  masks: np.ndarray | None = None, tol: float = HAIR_DEPTH_TOL) -> np.ndarray:
+    """bool [P, C]: seen_by_masks, and not behind other hair: within tol of the nearest of
+    the points (the true hair of frame k, densely sampled) that fall on the same pixel.
+    A hair mask says where hair is; this says which hair a camera sees."""
+    seen = seen_by_masks(capture, points, k) if masks is None else masks.copy()
+    for j, c in enumerate(capture.cameras):
+        uv, z = c.project(points, return_depth=True)
+        ok = (z > 0) & c.in_image(uv)
+        px = np.rint(np.nan_to_num(uv[ok])).astype(np.int64)
+        flat = np.clip(px[:, 1], 0, c.height - 1) * c.width + np.clip(px[:, 0], 0, c.width - 1)
+        front = np.full(c.height * c.width, np.inf)
+        np.minimum.at(front, flat, z[ok])
+        vis = np.zeros(len(points), bool)
+        vis[np.nonzero(ok)[0]] = z[ok] <= front[flat] + tol
+        seen[:, j] &= vis
+    return seen
+
+
 def angle_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Undirected line-angle difference in degrees, in [0, 90]."""
     d = np.abs(a - b) % np.pi

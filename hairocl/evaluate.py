@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .accuracy import seen_by_masks
+from .accuracy import seen_by_masks, seen_by_views
 from .capture import Capture
 from .strands import Strands
 
@@ -57,7 +57,9 @@ def _matched(a_pts, a_tan, b_tree, b_tan, thresholds=THRESHOLDS, k: int = 32) ->
 
 
 def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
-    """The measures per frame, averaged over frames (recall over truth two cameras see).
+    """The measures per frame, averaged over frames (recall over truth two cameras see:
+    on their hair masks, not hidden by the scalp or by other hair; recall_masks counts
+    all true hair on two cameras' masks, hidden or not).
 
     ``frames``: the frame indices to measure (all by default; the per-frame ray casts for
     visibility make a 30-frame paper-scale evaluation take minutes).
@@ -73,17 +75,22 @@ def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
     for k in (range(F) if frames is None else frames):
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])
-        seen = seen_by_masks(capture, gp, k).sum(axis=1) >= 2
+        in_masks = seen_by_masks(capture, gp, k)
+        seen = seen_by_views(capture, gp, k, in_masks).sum(axis=1) >= 2
         gp_s, gt_s = gp[seen], gtan[seen]
+        masked = in_masks.sum(axis=1) >= 2
         gtree, rtree = cKDTree(gp), cKDTree(rp) if len(rp) else None
         mp = _matched(rp, rt, gtree, gtan)
         mr = _matched(gp_s, gt_s, rtree, rt)
+        mm = _matched(gp[masked], gtan[masked], rtree, rt)
         for (d, a), pm, rm in zip(THRESHOLDS, mp, mr):
             key = f"@{int(d * 1e3)}mm,{int(a)}deg"
             p = pm.mean() if len(pm) else 0.0
             r = rm.mean() if len(rm) else 0.0
             res["precision" + key].append(p)
             res["recall" + key].append(r)
+            res.setdefault("recall_masks" + key, []).append(mm[THRESHOLDS.index((d, a))].mean()
+                                                           if masked.any() else 0.0)
             res["f1" + key].append(2 * p * r / (p + r) if p + r > 0 else 0.0)
         if len(rp):
             _, nn = gtree.query(rp)
