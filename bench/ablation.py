@@ -23,12 +23,14 @@ ROWS: dict[str, list[str]] = {
     "alpha3=0 (no E_C)": ["growth.alpha3=0"],
     "alpha4=0 (no E_B)": ["growth.alpha4=0"],
     "paper distance (1-a.b)^2": ["growth.distance=paper"],
-    "paper stop (any frame out)": ["growth.stop=paper"],
+    "band stop (ALGORITHM.md's)": ["growth.stop=band"],
     "Ls 2 mm": ["growth.segment_length=0.002"],
     "unobserved stop off": ["growth.unobserved_stop=1.01"],
     "hair-label stop off": ["growth.hair_stop=0"],
-    "roots x3 (count 15000)": ["roots.count=15000"],
-    "alpha1=30": ["growth.alpha1=30"],
+    "Ls 0.8 mm, alpha3 0.003": ["growth.alpha3=0.003"],
+    "roots halved (count 5000)": ["roots.count=5000"],
+    "alpha4=1 (the 2.5 mm reference's)": ["growth.alpha4=1"],
+    "alpha4=10": ["growth.alpha4=10"],
 }
 KEYS = ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "precision@2mm,20deg",
         "angle_error_deg", "length_ratio", "drift_mm", "jitter_mm", "jitter_truth_mm", "hairs")
@@ -59,12 +61,15 @@ def main(argv=None) -> int:
     ap.add_argument("--jsonl", type=Path, help="append one JSON line per row here")
     ap.add_argument("--device")
     ap.add_argument("--work", type=Path, default=Path("/tmp/hairocl-bench"))
-    ap.add_argument("--frames", help="frames measured (default all), e.g. 0,1")
+    ap.add_argument("--frames", help="frames measured (default all), e.g. 0,1; drift and "
+                    "jitter always take every frame")
+    ap.add_argument("--capture-frames", type=int, help="a capture of the preset with this many "
+                    "frames instead of the preset's (drift needs more than the small one's 4)")
     a = ap.parse_args(argv)
     import hairocl
     from bench.__main__ import _capture
     a.work.mkdir(parents=True, exist_ok=True)
-    cap = hairocl.load_capture(_capture(a.size, a.work))
+    cap = hairocl.load_capture(_capture(a.size, a.work, frames=a.capture_frames))
     if a.rows and a.rows.startswith("set:"):
         rows = {a.rows: [o for o in a.rows[4:].split(";") if o]}
     else:
@@ -74,7 +79,7 @@ def main(argv=None) -> int:
             ap.error(f"unknown rows {unknown}; known: {list(ROWS)}")
         rows = {n: ROWS[n] for n in names}
     frames = [int(f) for f in a.frames.split(",")] if a.frames else None
-    out = a.work / f"ablation-{a.size}"
+    out = a.work / (f"ablation-{a.size}" + (f"-f{a.capture_frames}" if a.capture_frames else ""))
     table = []
     for name, ov in rows.items():
         rec = run_row(cap, ov, out, a.device, frames) | {"row": name}

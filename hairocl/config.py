@@ -85,7 +85,10 @@ class VolumeConfig:
 class RootsConfig:
     """Hair roots and initial directions (paper §4, ALGORITHM.md)."""
 
-    count: int = _p(5000, "count", "Saff-Kuijlaars directions cast onto the scalp")
+    count: int = _p(10000, "count", "Saff-Kuijlaars directions over the whole sphere cast onto "
+                    "the scalp (about a third land in the scalp region a one-sided rig faces); "
+                    "coverage, not per-hair accuracy: 5,000 -> 10,000 raised recall 0.52 -> "
+                    "0.61 at alpha4 = 3 (docs/DECISIONS.md)")
     scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up")
     face_exclusion: float = _p(60.0, "deg", "no roots within this angle of the face direction, "
                                             "below the brow")
@@ -108,7 +111,8 @@ class GrowthConfig:
     alpha1: float = _p(10.0, "1", "weight of E_s (chord default)")
     alpha2: float = _p(10.0, "1", "weight of E_SS (chord default)")
     alpha3: float = _p(0.01, "1", "weight of E_C; starting value from a 2.5 mm run")
-    alpha4: float = _p(1.0, "1", "weight of E_B")
+    alpha4: float = _p(3.0, "1", "weight of E_B; 3 retuned at Ls = 0.8 mm (1 was the 2.5 mm "
+                      "reference's): F1 0.50 -> 0.57, precision 0.70 -> 0.63 (docs/DECISIONS.md)")
     w_min: float = _p(0.1, "1", "W(l) = w_min + (1 - w_min) exp(-s / w_scale)")
     w_scale: float = _p(50e-3, "m", "length scale of W(l); s is the length grown so far")
     a1: float = _p(0.0, "m", "E_B^S ramp: zero penalty for ld >= a2, full at ld = a1")
@@ -116,7 +120,9 @@ class GrowthConfig:
     b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1")
     b2: float = _p(3e-3, "m", "E_B^H ramp start")
     degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this")
-    stop: str = _p("band", "-", "'band' (default: fraction or depth out) or 'paper' (any frame out)")
+    stop: str = _p("paper", "-", "'paper' (default: any frame out, the paper's rule) or 'band' "
+                   "(ALGORITHM.md's: a share of frames or a depth out); with the unobserved "
+                   "stop and alpha4 = 3 the paper's rule measured better (docs/DECISIONS.md)")
     stop_fraction: float = _p(0.3, "1", "band rule: stop when more than this share of frames is out")
     stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside")
     hair_stop: float = _p(0.5, "1", "a tip also counts as out in a frame when fewer than this "

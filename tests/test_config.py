@@ -12,8 +12,10 @@ def test_paper_defaults():
     assert c.growth.segment_length == pytest.approx(0.8e-3)
     assert c.growth.r0 == pytest.approx(20e-3)
     assert c.orientation.wavelengths == [2.0, 4.0]
-    assert c.growth.distance == "chord" and c.growth.stop == "band"
-    assert c.roots.count == 5000
+    assert c.growth.distance == "chord" and c.growth.stop == "paper"
+    # directions over the whole sphere: 10,000 give 3,414 roots on the paper rig, nearer the
+    # paper's 5,000 grown fibres than 5,000 directions (1,689 roots) were
+    assert c.roots.count == 10000
 
 
 def test_toml_round_trip(tmp_path):
