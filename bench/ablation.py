@@ -27,7 +27,7 @@ ROWS: dict[str, list[str]] = {
     "Ls 2 mm": ["growth.segment_length=0.002"],
     "unobserved stop off": ["growth.unobserved_stop=1.01"],
     "hair-label stop off": ["growth.hair_stop=0"],
-    "Ls 0.8 mm, alpha3 0.003": ["growth.alpha3=0.003"],
+    "alpha3=0.003": ["growth.alpha3=0.003"],
     "roots halved (count 5000)": ["roots.count=5000"],
     "alpha4=1 (the 2.5 mm reference's)": ["growth.alpha4=1"],
     "alpha4=10": ["growth.alpha4=10"],

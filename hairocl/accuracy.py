@@ -90,7 +90,7 @@ def seen_by_views(capture: Capture, points: np.ndarray, k: int,
         front = np.full(c.height * c.width, np.inf)
         np.minimum.at(front, flat, z[ok])
         vis = np.zeros(len(points), bool)
-        vis[np.nonzero(ok)[0]] = z[ok] <= front[flat] + tol
+        vis[ok] = z[ok] <= front[flat] + tol
         seen[:, j] &= vis
     return seen
 

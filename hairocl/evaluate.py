@@ -69,28 +69,26 @@ def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
         raise ValueError(f"{capture.path}: no groundtruth/strands.npz to evaluate against")
     G = gt["positions"].astype(np.float64)
     F = G.shape[1]
-    res = {f"{m}@{int(d * 1e3)}mm,{int(a)}deg": [] for d, a in THRESHOLDS
-           for m in ("precision", "recall", "f1")}
+    keys = [f"@{int(d * 1e3)}mm,{int(a)}deg" for d, a in THRESHOLDS]
+    res = {m + key: [] for key in keys for m in ("precision", "recall", "f1")}
+    res.update({"recall_masks" + key: [] for key in keys})
     angle_err = []
     for k in (range(F) if frames is None else frames):
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])
         in_masks = seen_by_masks(capture, gp, k)
-        seen = seen_by_views(capture, gp, k, in_masks).sum(axis=1) >= 2
-        gp_s, gt_s = gp[seen], gtan[seen]
         masked = in_masks.sum(axis=1) >= 2
+        # seen (not hidden by other hair) is a subset of masked: match the masked points once
+        seen = (seen_by_views(capture, gp, k, in_masks).sum(axis=1) >= 2)[masked]
         gtree, rtree = cKDTree(gp), cKDTree(rp) if len(rp) else None
         mp = _matched(rp, rt, gtree, gtan)
-        mr = _matched(gp_s, gt_s, rtree, rt)
         mm = _matched(gp[masked], gtan[masked], rtree, rt)
-        for (d, a), pm, rm in zip(THRESHOLDS, mp, mr):
-            key = f"@{int(d * 1e3)}mm,{int(a)}deg"
+        for key, pm, rm in zip(keys, mp, mm):
             p = pm.mean() if len(pm) else 0.0
-            r = rm.mean() if len(rm) else 0.0
+            r = rm[seen].mean() if seen.any() else 0.0
             res["precision" + key].append(p)
             res["recall" + key].append(r)
-            res.setdefault("recall_masks" + key, []).append(mm[THRESHOLDS.index((d, a))].mean()
-                                                           if masked.any() else 0.0)
+            res["recall_masks" + key].append(rm.mean() if len(rm) else 0.0)
             res["f1" + key].append(2 * p * r / (p + r) if p + r > 0 else 0.0)
         if len(rp):
             _, nn = gtree.query(rp)

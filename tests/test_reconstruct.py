@@ -48,7 +48,7 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     """Issue 5's floor on the small preset (3,000 strands, 5 views, 240x180, 4 frames), with
     every parameter at its default: precision at (3 mm, 30 deg) >= 0.6 and a median length
     within 30% of the truth's; recall over seen hair and F1 raised as the defaults reached
-    them (measured P 0.63, R 0.61, F1 0.62, length 0.93, jitter 1.0 mm against 0.69 true)."""
+    them (measured P 0.69, R 0.58, F1 0.63, length 0.82, jitter 0.80 mm against 0.69 true)."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device="portable", progress=False)
     m = hairocl.evaluate(s, cap)
