@@ -251,15 +251,17 @@ def bench_growth(size: str, device) -> list[dict]:
              "params": params | {"spread_s": spread}}]
 
 
-def _capture(size: str, work: Path, frames: int | None = None) -> Path:
-    """The preset's synthetic capture under work/ (made once, reused by later runs)."""
+def _capture(size: str, work: Path, frames: int | None = None, **spec) -> Path:
+    """The preset's synthetic capture under work/ (made once, reused by later runs); spec
+    overrides SynthSpec fields (named in the folder's name)."""
     import hairocl
-    name = f"{size}-f{frames}" if frames else size
+    spec = {k: v for k, v in spec.items() if v is not None}
+    name = (f"{size}-f{frames}" if frames else size) + "".join(
+        f"-{k.replace('_', '')}{v:g}" for k, v in sorted(spec.items()))
     path = work / name
     if not (path / "capture.toml").is_file():
         t0 = time.perf_counter()
-        hairocl.synth.make_capture(path, size, frames=frames) if frames else \
-            hairocl.synth.make_capture(path, size)
+        hairocl.synth.make_capture(path, size, frames=frames, **spec)
         print(f"synth {name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     return path
 
@@ -291,8 +293,8 @@ def bench_reconstruct(size: str, device, work: Path) -> list[dict]:
     t0 = time.perf_counter()
     m = evaluate(s, cap, frames)
     for k in ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "f1@2mm,20deg",
-              "f1@4mm,40deg", "angle_error_deg", "length_ratio", "drift_mm", "jitter_mm",
-              "jitter_truth_mm"):
+              "f1@4mm,40deg", "angle_error_deg", "length_ratio", "drift_mm", "drift_truth_mm",
+              "motion_error_mm", "motion_truth_mm", "jitter_mm", "jitter_truth_mm"):
         if k in m:
             target = {"f1@3mm,30deg": 0.8, "drift_mm": 0.5}.get(k)
             recs.append({"stage": "accuracy", "metric": k, "unit": "", "ours": m[k],

@@ -1,4 +1,4 @@
-"""Accuracy ablation: ``python -m bench.ablation [--size small] [--rows NAME,...] [--jsonl F]``.
+"""Accuracy ablation: ``python -m bench.ablation [--size small] [--rows NAME,...] [--set OVERRIDES]... [--jsonl F]``.
 
 Each row is the default configuration with some parameters overridden (an energy term off,
 the paper's distance or stop rule, another segment length, ...), reconstructed on the
@@ -33,7 +33,8 @@ ROWS: dict[str, list[str]] = {
     "alpha4=10": ["growth.alpha4=10"],
 }
 KEYS = ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "precision@2mm,20deg",
-        "angle_error_deg", "length_ratio", "drift_mm", "jitter_mm", "jitter_truth_mm", "hairs")
+        "angle_error_deg", "length_ratio", "drift_mm", "drift_truth_mm", "motion_error_mm",
+        "motion_truth_mm", "jitter_mm", "jitter_truth_mm", "hairs")
 QUIET = ["run.formats=data", "run.previews=false"]
 
 
@@ -58,6 +59,8 @@ def main(argv=None) -> int:
     ap.add_argument("--size", choices=("small", "paper"), default="small")
     ap.add_argument("--rows", help="comma-separated row names (default: all); "
                     "or 'set:' followed by ;-separated overrides for one custom row")
+    ap.add_argument("--set", action="append", default=[], metavar="OVERRIDES",
+                    help="a custom row of ;-separated overrides (repeatable; runs after --rows)")
     ap.add_argument("--jsonl", type=Path, help="append one JSON line per row here")
     ap.add_argument("--device")
     ap.add_argument("--work", type=Path, default=Path("/tmp/hairocl-bench"))
@@ -65,21 +68,26 @@ def main(argv=None) -> int:
                     "jitter always take every frame")
     ap.add_argument("--capture-frames", type=int, help="a capture of the preset with this many "
                     "frames instead of the preset's (drift needs more than the small one's 4)")
+    ap.add_argument("--strand-phase", type=float, help="a capture whose strands move with this "
+                    "share of their own phase (SynthSpec.strand_phase; 0 = one coherent wave)")
     a = ap.parse_args(argv)
     import hairocl
     from bench.__main__ import _capture
     a.work.mkdir(parents=True, exist_ok=True)
-    cap = hairocl.load_capture(_capture(a.size, a.work, frames=a.capture_frames))
+    cap_path = _capture(a.size, a.work, frames=a.capture_frames, strand_phase=a.strand_phase)
+    cap = hairocl.load_capture(cap_path)
+    rows: dict[str, list[str]] = {}
     if a.rows and a.rows.startswith("set:"):
         rows = {a.rows: [o for o in a.rows[4:].split(";") if o]}
-    else:
+    elif a.rows or not a.set:
         names = a.rows.split(",") if a.rows else list(ROWS)
         unknown = [n for n in names if n not in ROWS]
         if unknown:
             ap.error(f"unknown rows {unknown}; known: {list(ROWS)}")
         rows = {n: ROWS[n] for n in names}
+    rows.update({"set:" + c: [o for o in c.split(";") if o] for c in a.set})
     frames = [int(f) for f in a.frames.split(",")] if a.frames else None
-    out = a.work / (f"ablation-{a.size}" + (f"-f{a.capture_frames}" if a.capture_frames else ""))
+    out = a.work / ("ablation-" + cap_path.name)
     table = []
     for name, ov in rows.items():
         rec = run_row(cap, ov, out, a.device, frames) | {"row": name}
@@ -89,8 +97,9 @@ def main(argv=None) -> int:
                 f.write(json.dumps(rec) + "\n")
         table.append(rec)
     cols = ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "angle_error_deg",
-            "length_ratio", "drift_mm", "jitter_mm", "hairs")
-    heads = ("P3", "R3", "F1@3", "angle", "len", "drift", "jitter", "hairs")
+            "length_ratio", "drift_mm", "drift_truth_mm", "motion_error_mm", "jitter_mm", "hairs")
+    heads = ("P3", "R3", "F1@3", "angle", "len", "drift", "drift truth", "motion err", "jitter",
+             "hairs")
     print(f"| row | {' | '.join(heads)} |")
     print("|---|" + "---:|" * len(heads))
     for r in table:

@@ -112,28 +112,78 @@ def _segment_length(strands: Strands) -> float:
     return float(np.nanmedian(d))
 
 
+DRIFT_TRUTH_SAMPLE = 1000  # true strands measured for drift_truth_mm (a fixed, seeded sample)
+
+
+def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, tree0, gid: np.ndarray,
+           exclude: np.ndarray | None = None) -> np.ndarray:
+    """Per polyline [F, P, 3] (first counts[i] points): match it in frame 0 to the true strand
+    most of its points are nearest to (never strand exclude[i]), then the mean over frames of
+    |d_k - d_0|, d_k its points' mean distance to that strand in frame k."""
+    F = G.shape[1]
+    out = np.zeros(len(lines))
+    for h, (line, n) in enumerate(zip(lines, counts)):
+        if exclude is None:
+            _, nn = tree0.query(line[0, :n])
+            near = gid[nn]
+        else:
+            _, nn = tree0.query(line[0, :n], k=64)
+            ids = gid[nn]
+            own = ids == exclude[h]
+            first = np.argmax(~own, axis=1)
+            near = ids[np.arange(len(ids)), first][~own.all(axis=1)]
+            if len(near) == 0:
+                out[h] = np.nan
+                continue
+        match = np.bincount(near).argmax()
+        dists = np.empty(F)
+        for k in range(F):
+            gk = G[match, k]
+            d, _ = cKDTree(gk[np.isfinite(gk[:, 0])]).query(line[k, :n])
+            dists[k] = d.mean()
+        out[h] = np.mean(np.abs(dists - dists[0]))
+    return out
+
+
+def _motion(R: np.ndarray, counts: np.ndarray, G: np.ndarray) -> tuple[float, float]:
+    """Does each point move as the truth under it moves? Mean over reconstructed points and
+    frames of |(P_k - P_0) - (T_k - T_0)|, T the true point nearest P_0 in frame 0; beside it
+    the mean |T_k - T_0| (what a reconstruction that stood still would score)."""
+    ok = np.isfinite(G[:, 0, :, 0])
+    si, pi = np.nonzero(ok)
+    hh, ll = np.nonzero(np.arange(R.shape[2])[None] < counts[:, None])
+    if len(hh) == 0 or len(si) == 0:
+        return 0.0, 0.0
+    _, nn = cKDTree(G[si, 0, pi]).query(R[hh, 0, ll])
+    ours = R[hh, :, ll] - R[hh, :1, ll]                      # [N, F, 3]
+    truth = G[si[nn], :, pi[nn]] - G[si[nn], :1, pi[nn]]
+    err = np.linalg.norm(ours - truth, axis=-1)[:, 1:].mean()
+    return float(err), float(np.linalg.norm(truth, axis=-1)[:, 1:].mean())
+
+
 def _temporal(strands: Strands, G: np.ndarray) -> dict:
     """drift: how far a hair's distance to its frame-0 true strand changes over frames
-    (mean |d_k - d_0|, m); jitter: mean |P_k - 2 P_k+1 + P_k+2| of points, ours and truth."""
+    (mean |d_k - d_0|, m); drift_truth: the same measure taken on true strands, each matched
+    to the nearest *other* true strand (the drift a reconstruction scores whose every hair is
+    a true strand, one strand over: the floor set by how independently neighbouring strands
+    move); motion error (see _motion); jitter: mean |P_k - 2 P_k+1 + P_k+2| of points, ours and truth."""
     F = G.shape[1]
     R = strands.positions.astype(np.float64)
     if F < 2 or len(R) == 0:
-        return {"drift_mm": 0.0, "jitter_mm": 0.0, "jitter_truth_mm": 0.0}
+        return {"drift_mm": 0.0, "drift_truth_mm": 0.0, "motion_error_mm": 0.0,
+                "motion_truth_mm": 0.0, "jitter_mm": 0.0, "jitter_truth_mm": 0.0}
     g0, _, gid = _points(G[:, 0])
     tree0 = cKDTree(g0)
-    drift = []
-    for h in range(len(R)):
-        line0 = R[h, 0, : strands.point_count[h]]
-        _, nn = tree0.query(line0)
-        match = np.bincount(gid[nn]).argmax()
-        dists = []
-        for k in range(F):
-            gk = G[match, k]
-            gk = gk[np.isfinite(gk[:, 0])]
-            d, _ = cKDTree(gk).query(R[h, k, : strands.point_count[h]])
-            dists.append(d.mean())
-        drift.append(np.mean(np.abs(np.array(dists) - dists[0])))
+    drift = _drift(R, strands.point_count, G, tree0, gid)
+    counts = np.isfinite(G[:, 0, :, 0]).sum(axis=1)
+    usable = np.flatnonzero(counts >= 2)
+    rng = np.random.default_rng(0)
+    sample = np.sort(rng.choice(usable, size=min(DRIFT_TRUTH_SAMPLE, len(usable)), replace=False))
+    floor = _drift(G[sample], counts[sample], G, tree0, gid, exclude=sample)
     jit = lambda P: np.nanmean(np.linalg.norm(P[:, :-2] - 2 * P[:, 1:-1] + P[:, 2:], axis=-1))  # noqa: E731
+    motion, motion_truth = _motion(R, strands.point_count, G)
     return {"drift_mm": float(np.mean(drift) * 1e3),
+            "drift_truth_mm": float(np.nanmean(floor) * 1e3) if len(floor) else 0.0,
+            "motion_error_mm": motion * 1e3, "motion_truth_mm": motion_truth * 1e3,
             "jitter_mm": float(jit(R) * 1e3) if F >= 3 else 0.0,
             "jitter_truth_mm": float(jit(G) * 1e3) if F >= 3 else 0.0}

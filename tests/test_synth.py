@@ -117,3 +117,22 @@ def test_given_head_mesh(tmp_path):
     seg = np.linalg.norm(np.diff(pos, axis=2), axis=-1)
     assert np.abs(seg[np.isfinite(seg)] - float(gt["segment_length"])).max() < LENGTH_TOL
     assert cap.mask(0, 0).max() == 2
+
+
+def test_strand_phase_sets_how_together_neighbours_move():
+    """SynthSpec.strand_phase: 0 moves every strand with one travelling wave, so the nearest
+    neighbour's tip moves nearly as a strand's own does; 0.3 (the presets') makes them differ."""
+    from scipy.spatial import cKDTree
+    from hairocl.synth.groom import animate_frame, make_groom
+    head = EllipsoidHead()
+    groom = make_groom(head, 400, "straight", 0.14, 2e-3, np.random.default_rng(1))
+    wind = np.array([0.0, 1.0, 0.15]) / np.linalg.norm([0.0, 1.0, 0.15])
+    _, nb = cKDTree(groom.roots).query(groom.roots, k=2)
+    nb = nb[:, 1]
+    tips = np.maximum(groom.point_count - 1, 0)
+    rel = {}
+    for phase in (0.0, 0.3):
+        a, b = (animate_frame(groom, head, k, 30.0, wind, strand_phase=phase) for k in (0, 8))
+        m = (b - a)[np.arange(len(tips)), tips]                          # tip motion [S, 3]
+        rel[phase] = np.linalg.norm(m - m[nb], axis=1).mean() / np.linalg.norm(m, axis=1).mean()
+    assert rel[0.0] < 0.5 * rel[0.3], rel

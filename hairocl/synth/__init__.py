@@ -41,6 +41,9 @@ class SynthSpec:
     strand_width_px: float = 1.5    # rendered strand width (a wisp of a few hairs)
     fps: float = 30.0
     wind_strength: float = 0.45     # rad at the tip
+    strand_phase: float = 0.3       # each strand's gust phase offset, x its U(0, 2 pi) phase:
+                                    # 0.3 puts neighbours 1 mm apart up to 1.9 rad apart, so they
+                                    # move nearly independently; 0 is one coherent wave
     seed: int = 0
 
 
@@ -74,7 +77,7 @@ _JOB: dict = {}
 def _animate_job(k: int) -> np.ndarray:
     spec = _JOB["spec"]
     return animate_frame(_JOB["groom"], _JOB["head"], k, spec.fps, _JOB["wind"],
-                         spec.wind_strength)
+                         spec.wind_strength, strand_phase=spec.strand_phase)
 
 
 def _head_job(j: int):

@@ -144,8 +144,12 @@ def wind_rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 def animate_frame(groom: Groom, head: EllipsoidHead, k: int, fps: float, wind: np.ndarray,
-                  strength: float = 0.45, frequency: float = 1.3) -> np.ndarray:
-    """Positions [S, P, 3] of frame k in a gusting wind: tips move centimetres, roots stay."""
+                  strength: float = 0.45, frequency: float = 1.3,
+                  strand_phase: float = 0.3) -> np.ndarray:
+    """Positions [S, P, 3] of frame k in a gusting wind: tips move centimetres, roots stay.
+
+    strand_phase scales each strand's own phase offset from the travelling wave (0: strands
+    move as one coherent wave; 0.3, the presets', makes neighbours nearly independent)."""
     S, Pm1, _ = groom.tangents.shape
     seg = groom.segment_length
     axis = np.cross(wind, head.up)
@@ -154,7 +158,7 @@ def animate_frame(groom: Groom, head: EllipsoidHead, k: int, fps: float, wind: n
     total = (groom.point_count - 1) * seg
     frac = np.clip(s[None, :] / np.maximum(total[:, None], 1e-9), 0, 1)  # [S, P-1]
     # coherent phase: neighbours move together (a wave travelling with the wind)
-    wave = 18.0 * (groom.roots @ (wind / np.linalg.norm(wind))) + 0.3 * groom.phase
+    wave = 18.0 * (groom.roots @ (wind / np.linalg.norm(wind))) + strand_phase * groom.phase
     tsec = k / fps
     gust = 0.55 + 0.45 * np.sin(2 * np.pi * frequency * tsec + wave)  # [S]
     flutter = 0.08 * np.sin(2 * np.pi * 2.7 * frequency * tsec + 2 * wave)[:, None] * frac
