@@ -251,7 +251,7 @@ def bench_growth(size: str, device) -> list[dict]:
              "params": params | {"spread_s": spread}}]
 
 
-def _capture(size: str, work: Path, frames: int | None = None, **spec) -> Path:
+def preset_capture(size: str, work: Path, frames: int | None = None, **spec) -> Path:
     """The preset's synthetic capture under work/ (made once, reused by later runs); spec
     overrides SynthSpec fields (named in the folder's name)."""
     import hairocl
@@ -272,7 +272,7 @@ def bench_reconstruct(size: str, device, work: Path) -> list[dict]:
     minute per frame), beside the growth kernel against SciPy in the same run."""
     import hairocl
     from hairocl.evaluate import evaluate
-    cap = hairocl.load_capture(_capture(size, work))
+    cap = hairocl.load_capture(preset_capture(size, work))
     recs = bench_growth(size, device)
     t0 = time.perf_counter()
     s = hairocl.reconstruct(cap, device=device, progress=True)
@@ -313,7 +313,7 @@ def bench_scale(size: str, device, work: Path) -> list[dict]:
     import hairocl
     from hairocl.reconstruct import prepare, _Stages
     from hairocl.resume import ResultFolder, stage_hashes
-    cap = hairocl.load_capture(_capture("small", work, frames=30))
+    cap = hairocl.load_capture(preset_capture("small", work, frames=30))
     cfg = hairocl.Config().with_overrides(["growth.max_length=0.008"])   # 10 segments
     out = work / "scale-stages"
     folder = ResultFolder(out, cap, force=True)

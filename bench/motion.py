@@ -3,7 +3,8 @@
 Per arclength bin of the reconstructed hairs: the mean distance to the nearest true point in
 frame 0, our and the truth's mean displacement from frame 0, the motion error, the one gain
 g that best fits our displacement as g x the true one and what is left after it, and the
-motion error with the truth shifted by a frame or two (a misaligned frame would show there).
+motion error with the truth shifted by a frame or two (a misaligned frame would show there);
+and how far directions turn over the frames (mean |t_k - t_0|, ours and the truth's).
 Figures quoted in docs/DECISIONS.md (drift's floor and the motion error).
 """
 
@@ -18,6 +19,30 @@ from scipy.spatial import cKDTree
 EDGES_MM = (0, 20, 40, 80, 120, 1000)
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-30)
+
+
+def _turning(G, R, counts, si, pi, hh, ll) -> tuple[np.ndarray, np.ndarray]:
+    """Per reconstructed point: mean over frames of |t_k - t_0| for our outgoing segment
+    direction and for the true tangent at the true point nearest it in frame 0 (its sign
+    taken from frame 0); NaN at a hair's last point."""
+    last = ll + 1 >= counts[hh]
+    nxt = np.minimum(ll + 1, R.shape[2] - 1)
+    t_ours = _unit(R[hh, :, nxt] - R[hh, :, ll])
+    gnext = np.minimum(pi + 1, G.shape[2] - 1)
+    has_next = np.isfinite(G[si, 0, gnext, 0]) & (pi + 1 < G.shape[2])
+    si2, pi2 = si[has_next], pi[has_next]
+    _, nn = cKDTree(G[si2, 0, pi2]).query(R[hh, 0, ll])
+    t_true = _unit(G[si2[nn], :, pi2[nn] + 1] - G[si2[nn], :, pi2[nn]])
+    t_true *= np.sign(np.sum(t_true[:, :1] * t_ours[:, :1], axis=-1))[:, :, None]
+    turn = lambda t: np.linalg.norm(t - t[:, :1], axis=-1)[:, 1:].mean(axis=1)  # noqa: E731
+    a, b = turn(t_ours), turn(t_true)
+    a[last] = np.nan
+    b[last] = np.nan
+    return a, b
+
+
 def motion_table(G: np.ndarray, R: np.ndarray, counts: np.ndarray, Ls: float) -> list[dict]:
     """One row per arclength bin (see the module's docstring); G truth [S, F, P, 3],
     R ours [H, F, Q, 3] with counts[h] points, Ls our point spacing."""
@@ -28,6 +53,7 @@ def motion_table(G: np.ndarray, R: np.ndarray, counts: np.ndarray, Ls: float) ->
     truth = G[si[nn], :, pi[nn]]
     dR, dG = ours - ours[:, :1], truth - truth[:, :1]
     b = np.digitize(ll * Ls, np.array(EDGES_MM) * 1e-3) - 1
+    turn_ours, turn_truth = _turning(G, R, counts, si, pi, hh, ll)
     rows = []
     for i in range(len(EDGES_MM) - 1):
         m = b == i
@@ -40,7 +66,9 @@ def motion_table(G: np.ndarray, R: np.ndarray, counts: np.ndarray, Ls: float) ->
                      "ours_mm": np.linalg.norm(y, axis=-1).mean() * 1e3,
                      "truth_mm": np.linalg.norm(x, axis=-1).mean() * 1e3,
                      "error_mm": np.linalg.norm(y - x, axis=-1).mean() * 1e3,
-                     "gain": g, "left_after_gain_mm": np.linalg.norm(y - g * x, axis=-1).mean() * 1e3})
+                     "gain": g, "left_after_gain_mm": np.linalg.norm(y - g * x, axis=-1).mean() * 1e3,
+                     "turn_ours": float(np.nanmean(turn_ours[m])),
+                     "turn_truth": float(np.nanmean(turn_truth[m]))})
     F = G.shape[1]
     for sh in (-2, -1, 1, 2):
         k = np.arange(max(0, -sh), min(F, F - sh))
@@ -66,7 +94,7 @@ def main(argv=None) -> int:
     rows = motion_table(gt["positions"].astype(np.float64), s.positions.astype(np.float64),
                         s.point_count, Ls)
     keys = ("bin_mm", "points", "d0_mm", "ours_mm", "truth_mm", "error_mm", "gain",
-            "left_after_gain_mm")
+            "left_after_gain_mm", "turn_ours", "turn_truth")
     print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
     for r in rows:
         print("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r.get(k), float) else str(r.get(k, ""))

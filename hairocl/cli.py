@@ -68,12 +68,14 @@ def info(capture: Path) -> None:
 @click.option("--cameras", type=int, help="Number of cameras.")
 @click.option("--size", type=str, help="Image size WxH, e.g. 640x480.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--strand-phase", type=float, help="How independently neighbouring strands move "
+              "(each strand's share of its own gust phase; presets 0.3, 0 = one coherent wave).")
 @click.option("--head", "head_mesh", type=click.Path(exists=True, path_type=Path),
               help="Head mesh (OBJ/PLY, metres, +z up, face towards -y) instead of the ellipsoid.")
 @click.option("--sheet/--no-sheet", default=True, show_default=True,
               help="Also write a contact sheet of frame 0 (OUT/contact_sheet.png).")
-def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed, head_mesh,
-          sheet) -> None:
+def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed, strand_phase,
+          head_mesh, sheet) -> None:
     """Make a synthetic capture with ground truth in OUT."""
     import time
     from . import synth as synth_mod
@@ -87,7 +89,8 @@ def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed
     try:
         path = synth_mod.make_capture(out, preset, hairs=hairs, frames=frames, style=style,
                                       rig=rig, cameras=cameras, width=width, height=height,
-                                      seed=seed, head_mesh=head_mesh)
+                                      seed=seed, strand_phase=strand_phase,
+                                      head_mesh=head_mesh)
     except ValueError as exc:
         _fail(str(exc))
     dt = time.perf_counter() - t0

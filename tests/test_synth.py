@@ -77,9 +77,10 @@ def test_cli_synth_then_info(tmp_path, style, rig):
     out = tmp_path / "cap"
     r = CliRunner().invoke(main, ["synth", str(out), "--hairs", "60", "--frames", "3",
                                   "--style", style, "--rig", rig, "--cameras", "4",
-                                  "--size", "160x120", "--seed", "3"])
+                                  "--size", "160x120", "--seed", "3", "--strand-phase", "0"])
     assert r.exit_code == 0, r.output
     assert (out / "contact_sheet.png").is_file()
+    assert "# strand_phase = 0.0" in (out / "capture.toml").read_text()
     r = CliRunner().invoke(main, ["info", str(out)])
     assert r.exit_code == 0, r.output
     assert "4: cam00 160x120" in r.output and "frames    3" in r.output
