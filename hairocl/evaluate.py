@@ -155,10 +155,14 @@ def _motion(R: np.ndarray, counts: np.ndarray, G: np.ndarray) -> tuple[float, fl
     if len(hh) == 0 or len(si) == 0:
         return 0.0, 0.0
     _, nn = cKDTree(G[si, 0, pi]).query(R[hh, 0, ll])
-    ours = R[hh, :, ll] - R[hh, :1, ll]                      # [N, F, 3]
-    truth = G[si[nn], :, pi[nn]] - G[si[nn], :1, pi[nn]]
-    err = np.linalg.norm(ours - truth, axis=-1)[:, 1:].mean()
-    return float(err), float(np.linalg.norm(truth, axis=-1)[:, 1:].mean())
+    ts, tp = si[nn], pi[nn]
+    err = still = 0.0
+    for k in range(1, G.shape[1]):  # a frame at a time: [points, 3] arrays, not [points, F, 3]
+        ours = R[hh, k, ll] - R[hh, 0, ll]
+        truth = G[ts, k, tp] - G[ts, 0, tp]
+        err += np.linalg.norm(ours - truth, axis=-1).mean()
+        still += np.linalg.norm(truth, axis=-1).mean()
+    return float(err / (G.shape[1] - 1)), float(still / (G.shape[1] - 1))
 
 
 def _temporal(strands: Strands, G: np.ndarray) -> dict:
@@ -166,7 +170,8 @@ def _temporal(strands: Strands, G: np.ndarray) -> dict:
     (mean |d_k - d_0|, m); drift_truth: the same measure taken on true strands, each matched
     to the nearest *other* true strand (the drift a reconstruction scores whose every hair is
     a true strand, one strand over: the floor set by how independently neighbouring strands
-    move); motion error (see _motion); jitter: mean |P_k - 2 P_k+1 + P_k+2| of points, ours and truth."""
+    move); motion error (see _motion); jitter: mean |P_k - 2 P_k+1 + P_k+2| of points,
+    ours and truth."""
     F = G.shape[1]
     R = strands.positions.astype(np.float64)
     if F < 2 or len(R) == 0:
@@ -183,7 +188,8 @@ def _temporal(strands: Strands, G: np.ndarray) -> dict:
     jit = lambda P: np.nanmean(np.linalg.norm(P[:, :-2] - 2 * P[:, 1:-1] + P[:, 2:], axis=-1))  # noqa: E731
     motion, motion_truth = _motion(R, strands.point_count, G)
     return {"drift_mm": float(np.mean(drift) * 1e3),
-            "drift_truth_mm": float(np.nanmean(floor) * 1e3) if len(floor) else 0.0,
+            "drift_truth_mm": (float(np.nanmean(floor) * 1e3) if np.isfinite(floor).any()
+                               else float("nan")),  # nan: no strand has another to match
             "motion_error_mm": motion * 1e3, "motion_truth_mm": motion_truth * 1e3,
             "jitter_mm": float(jit(R) * 1e3) if F >= 3 else 0.0,
             "jitter_truth_mm": float(jit(G) * 1e3) if F >= 3 else 0.0}
