@@ -251,9 +251,12 @@ def write_result(strands: Strands, capture: Capture, out: str | Path, config: Co
                 return out
         except ValueError:
             pass
+    t0 = time.perf_counter()
     strands.save(out, formats=fm, report=False)
     config.save(out / "config.toml")
+    written = {"formats": time.perf_counter() - t0}
     if config.run.previews and len(strands):
+        t0 = time.perf_counter()
         F = strands.n_frames
         frames = parse_frames(config.run.preview_frames, F) if config.run.preview_frames \
             else None
@@ -261,5 +264,7 @@ def write_result(strands: Strands, capture: Capture, out: str | Path, config: Co
             if config.run.preview_cameras else None
         write_previews(strands, capture, out / "previews", frames, cams, config.run.animation,
                        progress)
+        written["previews"] = time.perf_counter() - t0
+    strands.report["output_seconds"] = written  # beside "seconds", the stages' compute
     strands.save(out, formats=(), report=True)
     return out

@@ -51,6 +51,7 @@ def test_result_folder_and_report(result):
     rep = json.loads((out / "report.json").read_text())
     assert {"segment", "orientation", "volume", "roots", "growth", "noise"} <= set(rep["seconds"])
     assert rep["device"] and rep["peak_memory_bytes"] > 50e6
+    assert rep["output_seconds"]["formats"] > 0  # writing the outputs is timed too
     assert rep["hairs_kept"] == len(s) > 50 and rep["hairs_removed_noise"] >= 0
     assert isinstance(rep["warnings"], list) and rep["stages_reused"] == []
     assert not list(out.rglob(".*.tmp")), "temporary files left behind"
