@@ -248,7 +248,7 @@ def evaluate(out: Path, capture: Path, json_path, frame_list) -> None:
         if any(not 0 <= f < cap.n_frames for f in frames):
             _fail(f"--frames {frame_list}: the capture has frames 0..{cap.n_frames - 1}")
     try:
-        res = measure(load_strands(out), cap, frames)
+        res = measure(load_strands(out), cap, frames, progress=True)
     except ValueError as exc:
         _fail(str(exc))
     for k, v in res.items():

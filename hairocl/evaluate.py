@@ -1,7 +1,10 @@
 """Accuracy against ground truth (DESIGN.md, Accuracy): oriented-point precision, recall
-and F1 at three thresholds, angle error, length ratio, drift and jitter."""
+and F1 at three thresholds, angle error, length ratio, drift (beside its floor), motion error
+and jitter."""
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -56,13 +59,14 @@ def _matched(a_pts, a_tan, b_tree, b_tan, thresholds=THRESHOLDS, k: int = 32) ->
             for dist, ang in thresholds]
 
 
-def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
+def evaluate(strands: Strands, capture: Capture, frames=None, progress: bool = False) -> dict:
     """The measures per frame, averaged over frames (recall over truth two cameras see:
     on their hair masks, not hidden by the scalp or by other hair; recall_masks counts
     all true hair on two cameras' masks, hidden or not).
 
     ``frames``: the frame indices to measure (all by default; the per-frame ray casts for
-    visibility make a 30-frame paper-scale evaluation take minutes).
+    visibility make a 30-frame paper-scale evaluation take minutes). ``progress``: a bar
+    over the measured frames on stderr, then a line for the temporal measures.
     """
     gt = capture.groundtruth()
     if gt is None:
@@ -73,7 +77,11 @@ def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
     res = {m + key: [] for key in keys for m in ("precision", "recall", "f1")}
     res.update({"recall_masks" + key: [] for key in keys})
     angle_err = []
-    for k in (range(F) if frames is None else frames):
+    todo = list(range(F) if frames is None else frames)
+    if progress:
+        from tqdm import tqdm
+        todo = tqdm(todo, desc="evaluate", unit="frame")
+    for k in todo:
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])
         in_masks = seen_by_masks(capture, gp, k)
@@ -99,6 +107,8 @@ def evaluate(strands: Strands, capture: Capture, frames=None) -> dict:
     true_len = np.nansum(seg, axis=1)
     rec_len = (strands.point_count - 1) * _segment_length(strands)
     out["length_ratio"] = float(np.median(rec_len) / np.median(true_len)) if len(rec_len) else 0.0
+    if progress:
+        print("evaluate: drift, motion, jitter over all frames ...", file=sys.stderr, flush=True)
     out.update(_temporal(strands, G))
     out["hairs"] = int(len(strands))
     return out
