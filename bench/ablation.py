@@ -1,4 +1,5 @@
-"""Accuracy ablation: ``python -m bench.ablation [--size small] [--rows NAME,...] [--set OVERRIDES]... [--jsonl F]``.
+"""Accuracy ablation: ``python -m bench.ablation [--size small] [--rows NAME,...]
+[--set OVERRIDES]... [--jsonl F]``.
 
 Each row is the default configuration with some parameters overridden (an energy term off,
 the paper's distance or stop rule, another segment length, ...), reconstructed on the
@@ -76,10 +77,10 @@ def main(argv=None) -> int:
     a.work.mkdir(parents=True, exist_ok=True)
     cap_path = preset_capture(a.size, a.work, frames=a.capture_frames, strand_phase=a.strand_phase)
     cap = hairocl.load_capture(cap_path)
+    if a.rows and a.rows.startswith("set:"):  # the older spelling of one --set row
+        a.set, a.rows = [a.rows[4:], *a.set], None
     rows: dict[str, list[str]] = {}
-    if a.rows and a.rows.startswith("set:"):
-        rows = {a.rows: [o for o in a.rows[4:].split(";") if o]}
-    elif a.rows or not a.set:
+    if a.rows or not a.set:
         names = a.rows.split(",") if a.rows else list(ROWS)
         unknown = [n for n in names if n not in ROWS]
         if unknown:

@@ -18,11 +18,9 @@ import numpy as np
 
 
 def _gray(img: np.ndarray) -> np.ndarray:
-    import cv2
-    g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
-    if g.dtype != np.uint8:
-        g = np.clip(g.astype(np.float64) / max(float(g.max()), 1e-12) * 255, 0, 255).astype(np.uint8)
-    return g
+    """8-bit luminance, as OpenCV's DIS flow takes it."""
+    from hairocl.io import to_gray_float
+    return np.clip(to_gray_float(img) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 def flow_check(cap, camera: int, frames: list[int]) -> dict:

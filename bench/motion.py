@@ -23,13 +23,14 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-30)
 
 
-def _turning(G, R, counts, si, pi, hh, ll) -> tuple[np.ndarray, np.ndarray]:
+def _turning(G, R, counts, hh, ll) -> tuple[np.ndarray, np.ndarray]:
     """Per reconstructed point: mean over frames of |t_k - t_0| for our outgoing segment
     direction and for the true tangent at the true point nearest it in frame 0 (its sign
     taken from frame 0); NaN at a hair's last point."""
     last = ll + 1 >= counts[hh]
     nxt = np.minimum(ll + 1, R.shape[2] - 1)
     t_ours = _unit(R[hh, :, nxt] - R[hh, :, ll])
+    si, pi = np.nonzero(np.isfinite(G[:, 0, :, 0]))
     gnext = np.minimum(pi + 1, G.shape[2] - 1)
     has_next = np.isfinite(G[si, 0, gnext, 0]) & (pi + 1 < G.shape[2])
     si2, pi2 = si[has_next], pi[has_next]
@@ -46,14 +47,15 @@ def _turning(G, R, counts, si, pi, hh, ll) -> tuple[np.ndarray, np.ndarray]:
 def motion_table(G: np.ndarray, R: np.ndarray, counts: np.ndarray, Ls: float) -> list[dict]:
     """One row per arclength bin (see the module's docstring); G truth [S, F, P, 3],
     R ours [H, F, Q, 3] with counts[h] points, Ls our point spacing."""
-    si, pi = np.nonzero(np.isfinite(G[:, 0, :, 0]))
-    hh, ll = np.nonzero(np.arange(R.shape[2])[None] < counts[:, None])
-    ours = R[hh, :, ll]
-    d0, nn = cKDTree(G[si, 0, pi]).query(ours[:, 0])
-    truth = G[si[nn], :, pi[nn]]
+    from hairocl.evaluate import nearest_true_points
+    pairs = nearest_true_points(R, counts, G)
+    if pairs is None:
+        return []
+    hh, ll, ts, tp, d0 = pairs
+    ours, truth = R[hh, :, ll], G[ts, :, tp]
     dR, dG = ours - ours[:, :1], truth - truth[:, :1]
     b = np.digitize(ll * Ls, np.array(EDGES_MM) * 1e-3) - 1
-    turn_ours, turn_truth = _turning(G, R, counts, si, pi, hh, ll)
+    turn_ours, turn_truth = _turning(G, R, counts, hh, ll)
     rows = []
     for i in range(len(EDGES_MM) - 1):
         m = b == i

@@ -155,17 +155,26 @@ def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, tree0, gid: np.
     return out
 
 
+def nearest_true_points(R: np.ndarray, counts: np.ndarray, G: np.ndarray):
+    """Every reconstructed point (hair hh, index ll; the first counts[h] of R [H, F, Q, 3])
+    and the true point nearest it in frame 0 (strand ts, index tp of G [S, F, P, 3]), with
+    that distance d0; None when either side has no points."""
+    si, pi = np.nonzero(np.isfinite(G[:, 0, :, 0]))
+    hh, ll = np.nonzero(np.arange(R.shape[2])[None] < counts[:, None])
+    if len(hh) == 0 or len(si) == 0:
+        return None
+    d0, nn = cKDTree(G[si, 0, pi]).query(R[hh, 0, ll])
+    return hh, ll, si[nn], pi[nn], d0
+
+
 def _motion(R: np.ndarray, counts: np.ndarray, G: np.ndarray) -> tuple[float, float]:
     """Does each point move as the truth under it moves? Mean over reconstructed points and
     frames of |(P_k - P_0) - (T_k - T_0)|, T the true point nearest P_0 in frame 0; beside it
     the mean |T_k - T_0| (what a reconstruction that stood still would score)."""
-    ok = np.isfinite(G[:, 0, :, 0])
-    si, pi = np.nonzero(ok)
-    hh, ll = np.nonzero(np.arange(R.shape[2])[None] < counts[:, None])
-    if len(hh) == 0 or len(si) == 0:
+    pairs = nearest_true_points(R, counts, G)
+    if pairs is None:
         return 0.0, 0.0
-    _, nn = cKDTree(G[si, 0, pi]).query(R[hh, 0, ll])
-    ts, tp = si[nn], pi[nn]
+    hh, ll, ts, tp, _ = pairs
     err = still = 0.0
     for k in range(1, G.shape[1]):  # a frame at a time: [points, 3] arrays, not [points, F, 3]
         ours = R[hh, k, ll] - R[hh, 0, ll]
