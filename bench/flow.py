@@ -7,6 +7,12 @@ vector, and the component across the strand's projected direction (hair texture 
 one-dimensional, so only that component is observable: the aperture problem). Zero flow
 scores the true motion itself, so "error under motion" means the flow carries information.
 This is the measurement behind docs/DECISIONS.md's lead for a position term between frames.
+
+``--rows OUT`` (a result folder of a run with growth.alpha5 > 0, its stages kept) asks the
+same of growth's E_F rows themselves: at true points of frames k, how far the true motion
+back a frame, D = T_{k-1} - T_k, is from what the rows ask (|R D - t|), against what they
+ask of a point that stood still (|t|) and the true motion's own size in their metric
+(|R D|), split by whether a camera sees the point (millimetres).
 """
 
 from __future__ import annotations
@@ -51,17 +57,69 @@ def flow_check(cap, camera: int, frames: list[int]) -> dict:
     return {k: float(np.mean(v)) for k, v in rows.items()}
 
 
+def rows_check(cap, out, frames: list[int], sample: int = 20000) -> list[dict]:
+    """E_F's rows at true points (see the module note): one record per frame and visibility."""
+    from pathlib import Path
+
+    from hairocl.accuracy import seen_by_masks, seen_by_views
+    from hairocl.config import Config
+    from hairocl.observe import Observer
+    from hairocl.volume import Volume
+    st = Path(out) / "stages"
+    missing = [n for n in ("volume", "maps", "flow") if not (st / f"{n}.npz").is_file()]
+    if missing:
+        raise SystemExit(f"{st / (missing[0] + '.npz')}: file is missing (run with "
+                         f"growth.alpha5 > 0 and run.keep_stages on)")
+    cfg = Config.load(Path(out) / "config.toml").growth
+    with np.load(st / "volume.npz") as z:
+        vol = Volume.from_arrays(dict(z), cap.cameras)
+    with np.load(st / "maps.npz") as m, np.load(st / "flow.npz") as f:
+        obs = Observer(vol, m["theta"], m["confidence"], cfg, None, flow=f["flow"])
+    G = cap.groundtruth()["positions"].astype(np.float64)
+    rng = np.random.default_rng(0)
+    recs = []
+    for k in frames:
+        si, pi = np.nonzero(np.isfinite(G[:, k, :, 0]) & np.isfinite(G[:, k - 1, :, 0]))
+        pick = rng.choice(len(si), min(sample, len(si)), replace=False)
+        X, Xm = G[si[pick], k, pi[pick]], G[si[pick], k - 1, pi[pick]]
+        _, used, rows = obs.observe(X, np.full(len(X), k), np.tile([0, 0, 1.0], (len(X), 1)))
+        seen = seen_by_views(cap, X, k, seen_by_masks(cap, X, k)).any(axis=1)
+        R, t = rows[:, :, :3].astype(np.float64), rows[:, :, 3].astype(np.float64)
+        RD = np.einsum("nij,nj->ni", R, Xm - X)
+        for name, sel in (("seen", (used > 0) & seen), ("hidden", (used > 0) & ~seen)):
+            if sel.any():
+                recs.append({"frame": k, "points": name, "n": int(sel.sum()),
+                             "true_motion_mm": 1e3 * float(np.linalg.norm(RD[sel], axis=1).mean()),
+                             "true_motion_misfit_mm":
+                                 1e3 * float(np.linalg.norm(RD[sel] - t[sel], axis=1).mean()),
+                             "standing_still_misfit_mm":
+                                 1e3 * float(np.linalg.norm(t[sel], axis=1).mean())})
+    return recs
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.flow")
     ap.add_argument("capture")
     ap.add_argument("--camera", type=int, default=0)
     ap.add_argument("--frames", default="5,12,20", help="frames k (flow from k to k+1)")
+    ap.add_argument("--rows", metavar="OUT", help="check growth's E_F rows in this result "
+                    "folder instead (flow from k back to k - 1)")
     a = ap.parse_args(argv)
     import hairocl
     cap = hairocl.load_capture(a.capture)
     if cap.groundtruth() is None:
         ap.error(f"{a.capture}: no groundtruth/strands.npz")
     frames = [int(f) for f in a.frames.split(",")]
+    if a.rows:
+        if any(not 1 <= f < cap.n_frames for f in frames):
+            ap.error(f"--frames {a.frames}: need 1 <= k < {cap.n_frames}")
+        print("| frame | points | n | true motion mm | misfit of true motion | "
+              "misfit of standing still |")
+        print("|---:|---|---:|---:|---:|---:|")
+        for r in rows_check(cap, a.rows, frames):
+            print(f"| {r['frame']} | {r['points']} | {r['n']} | {r['true_motion_mm']:.3f} | "
+                  f"{r['true_motion_misfit_mm']:.3f} | {r['standing_still_misfit_mm']:.3f} |")
+        return 0
     if any(not 0 <= f < cap.n_frames - 1 for f in frames):
         ap.error(f"--frames {a.frames}: need 0 <= k < {cap.n_frames - 1}")
     for k, v in flow_check(cap, a.camera, frames).items():

@@ -119,6 +119,11 @@ class GrowthConfig:
     a2: float = _p(3e-3, "m", "E_B^S ramp start")
     b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1")
     b2: float = _p(3e-3, "m", "E_B^H ramp start")
+    alpha5: float = _p(0.0, "1", "weight of E_F, the normal-flow position term between frames "
+                       "(not in the paper; docs/DECISIONS.md): 0 turns it and the flow off")
+    flow_ridge: float = _p(1e-3, "1", "E_F's quadratic is M / tr M + ridge I: directions no "
+                                      "camera's flow constrains are held this weakly still")
+    flow_preset: str = _p("medium", "-", "OpenCV DIS optical flow preset: ultrafast, fast, medium")
     degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this")
     stop: str = _p("paper", "-", "'paper' (default: any frame out, the paper's rule) or 'band' "
                    "(ALGORITHM.md's: a share of frames or a depth out); with the unobserved "

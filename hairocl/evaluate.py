@@ -131,7 +131,8 @@ def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, tree0, gid: np.
     most of its points are nearest to (never strand exclude[i]), then the mean over frames of
     |d_k - d_0|, d_k its points' mean distance to that strand in frame k."""
     F = G.shape[1]
-    out = np.zeros(len(lines))
+    out = np.full(len(lines), np.nan)
+    match = np.full(len(lines), -1)
     for h, (line, n) in enumerate(zip(lines, counts)):
         if exclude is None:
             _, nn = tree0.query(line[0, :n])
@@ -142,16 +143,17 @@ def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, tree0, gid: np.
             own = ids == exclude[h]
             first = np.argmax(~own, axis=1)
             near = ids[np.arange(len(ids)), first][~own.all(axis=1)]
-            if len(near) == 0:
-                out[h] = np.nan
-                continue
-        match = np.bincount(near).argmax()
-        dists = np.empty(F)
+        if len(near):
+            match[h] = np.bincount(near).argmax()
+    for m in np.unique(match[match >= 0]):   # one tree per matched strand and frame
+        hairs = np.nonzero(match == m)[0]
+        dists = np.empty((len(hairs), F))
         for k in range(F):
-            gk = G[match, k]
-            d, _ = cKDTree(gk[np.isfinite(gk[:, 0])]).query(line[k, :n])
-            dists[k] = d.mean()
-        out[h] = np.mean(np.abs(dists - dists[0]))
+            gk = G[m, k]
+            tree = cKDTree(gk[np.isfinite(gk[:, 0])])
+            for i, h in enumerate(hairs):
+                dists[i, k] = tree.query(lines[h, k, :counts[h]])[0].mean()
+        out[hairs] = np.mean(np.abs(dists - dists[:, :1]), axis=1)
     return out
 
 

@@ -15,7 +15,7 @@ from .device import Runtime, get_runtime
 from .observe import GRID_T
 from .volume import Volume
 
-NROW = 14  # residual rows per frame (kernels/grow.cl)
+NROW = 17  # residual rows per frame (kernels/grow.cl)
 WG = 8     # work-group size of the per-hair kernels; the global size is padded to it
 
 
@@ -70,7 +70,8 @@ class SegmentStep:
                    "RA1": float(cfg.a1), "RA2": float(cfg.a2), "RB1": float(cfg.b1),
                    "RB2": float(cfg.b2), "WMIN": float(cfg.w_min), "WSCALE": float(cfg.w_scale),
                    "MAXIT": int(cfg.max_iterations), "TOL": float(cfg.tolerance),
-                   "LAMBDA0": float(cfg.damping)}
+                   "LAMBDA0": float(cfg.damping), "ALPHA5": float(cfg.alpha5),
+                   "FLOW_TERM": int(cfg.alpha5 > 0)}
         self.k_step = self.rt.kernel("grow", "grow_step", defines)
         self.k_lin = self.rt.kernel("grow", "grow_linearize", defines)
         self.grid = _grid(volume)
@@ -79,26 +80,33 @@ class SegmentStep:
         ids = np.arange(self.frames) if frame_ids is None else np.asarray(frame_ids)
         self.d_ids = self.rt.to_device(ids.astype(np.int32), "frame ids")
 
-    def _inputs(self, P, previous, o, has_o, grown, segment):
+    def _inputs(self, P, previous, o, has_o, grown, segment, flow):
         H = len(P)
         obs = _f4(o)
         obs[..., 3] = np.asarray(has_o, np.float32)
         rt = self.rt
+        if flow is None or not self.cfg.alpha5 > 0:
+            rows = np.zeros((1, 4), np.float32)
+        else:
+            rows = np.ascontiguousarray(np.asarray(flow, np.float32).reshape(H * self.frames * 3, 4))
         return (rt.to_device(_f4(P), "tips"), rt.to_device(_f4(previous), "previous"),
-                rt.to_device(obs, "observed"), H,
+                rt.to_device(obs, "observed"), rt.to_device(rows, "flow rows"), H,
                 rt.to_device(np.asarray(grown, np.float32), "grown"),
                 rt.to_device(np.asarray(segment, np.int32), "segment"))
 
-    def __call__(self, P, previous, o, has_o, grown, segment, init=None, with_ld=False):
+    def __call__(self, P, previous, o, has_o, grown, segment, init=None, with_ld=False,
+                 flow=None):
         """New directions [H, F, 3], final energies [H], iterations [H] (and, with_ld,
         ld at the new tips P + Ls d [H, F], for the stop rule).
 
         P (tips), previous (d^{l-1}), o: [H, F, 3]; has_o [H, F]; grown (length so far, m)
-        and segment (l) per hair; init defaults to Eq. 9.
+        and segment (l) per hair; init defaults to Eq. 9; flow: E_F's rows [H, F, 3, 4]
+        from the Observer (used when growth.alpha5 > 0; None: no camera saw any).
         """
         if init is None:
             init = initial_directions(o, np.asarray(has_o, bool), previous)
-        dP, dprev, dobs, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown, segment)
+        dP, dprev, dobs, dflow, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown,
+                                                               segment, flow)
         rt = self.rt
         dirs = np.empty((H, self.frames, 4), np.float32)
         energy = np.empty(H, np.float32)
@@ -106,7 +114,7 @@ class SegmentStep:
         ld_new = np.empty((H, self.frames), np.float32)
         d_dirs, d_e, d_it = rt.empty(dirs.nbytes), rt.empty(energy.nbytes), rt.empty(iters.nbytes)
         d_ldn = rt.empty(ld_new.nbytes)
-        self.k_step(rt.queue, *_launch(H), dP, dprev, dobs,
+        self.k_step(rt.queue, *_launch(H), dP, dprev, dobs, dflow,
                     rt.to_device(_f4(init), "initial directions"), dgrown, dseg, np.int32(H),
                     self.d_ld, self.d_lh, self.grid, self.d_ids, d_dirs, d_e, d_it, d_ldn)
         for host, dev in ((dirs, d_dirs), (energy, d_e), (iters, d_it), (ld_new, d_ldn)):
@@ -115,14 +123,15 @@ class SegmentStep:
             return dirs[..., :3], energy, iters, ld_new
         return dirs[..., :3], energy, iters
 
-    def linearize(self, P, previous, o, has_o, grown, segment, dirs):
+    def linearize(self, P, previous, o, has_o, grown, segment, dirs, flow=None):
         """Residuals [H, F, NROW], Jacobians [H, F, NROW, 4] and tangent bases [H, F, 2, 3]."""
-        dP, dprev, dobs, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown, segment)
+        dP, dprev, dobs, dflow, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown,
+                                                               segment, flow)
         rt = self.rt
         rows = np.empty((H, self.frames, NROW, 5), np.float32)
         basis = np.empty((H, self.frames, 2, 4), np.float32)
         d_rows, d_basis = rt.empty(rows.nbytes), rt.empty(basis.nbytes)
-        self.k_lin(rt.queue, *_launch(H), dP, dprev, dobs,
+        self.k_lin(rt.queue, *_launch(H), dP, dprev, dobs, dflow,
                    rt.to_device(_f4(dirs), "directions"), dgrown, dseg, np.int32(H),
                    self.d_ld, self.d_lh, self.grid, self.d_ids, d_rows, d_basis)
         cl.enqueue_copy(rt.queue, rows, d_rows)

@@ -3,7 +3,8 @@
 An ``Observer`` holds, for one capture, the volume's visibility bits and ld, the cameras,
 and an orientation pyramid per (frame, camera); called on tips, frames and previous
 directions it returns o (unit, sign agreeing with the previous direction) and how many
-cameras made it (0: empty, fewer than two cameras or a degenerate set).
+cameras made it (0: empty, fewer than two cameras or a degenerate set). Given backward
+optical flow (hairocl.flow), ``observe`` also returns the rows of the position term E_F.
 """
 
 from __future__ import annotations
@@ -56,8 +57,10 @@ class Observer:
     """Eq. 1-2 for many tips at once, on one device."""
 
     def __init__(self, volume: Volume, theta: np.ndarray, confidence: np.ndarray,
-                 config: GrowthConfig | None = None, device: str | int | Runtime | None = None):
-        """theta, confidence: [F, C, H, W] orientation maps of every frame and camera."""
+                 config: GrowthConfig | None = None, device: str | int | Runtime | None = None,
+                 flow: np.ndarray | None = None):
+        """theta, confidence: [F, C, H, W] orientation maps of every frame and camera;
+        flow: [F, C, H, W, 2] backward flow (hairocl.flow), or None for no E_F rows."""
         self.rt = get_runtime(device)
         self.volume = volume
         cfg = config or GrowthConfig()
@@ -70,9 +73,17 @@ class Observer:
         g["nx"], g["ny"], g["nz"] = volume.grid.shape
         self.grid = g
         rt = self.rt
-        self.kernel = rt.kernel("grow", "grow_observe", {
-            "NCAM": C, "VIS_T": VIS_TYPES[volume.vis_bits.dtype],
-            "DEGENERACY": float(cfg.degeneracy), "LEVELS": self.levels})
+        defines = {"NCAM": C, "VIS_T": VIS_TYPES[volume.vis_bits.dtype],
+                   "DEGENERACY": float(cfg.degeneracy), "LEVELS": self.levels}
+        self.has_flow = flow is not None
+        if self.has_flow:
+            if flow.shape != (F, C, H, W, 2):
+                raise ValueError(f"flow has shape {flow.shape}; the maps need {(F, C, H, W, 2)}")
+            defines.update(FLOW=1, FLOW_W=W, FLOW_H=H, FLOW_RIDGE=float(cfg.flow_ridge))
+            self.d_flow = rt.to_device(np.ascontiguousarray(flow, np.float16), "optical flow")
+        else:
+            self.d_flow = rt.to_device(np.zeros(2, np.float16), "no flow")
+        self.kernel = rt.kernel("grow", "grow_observe", defines)
         self.d_cams = rt.to_device(camera_records(volume.cameras), "cameras")
         self.d_vis = rt.to_device(volume.vis_bits, "visibility bits")
         self.d_ld = rt.to_device(volume.ld_field.astype(np.float16), "ld")
@@ -82,6 +93,13 @@ class Observer:
     def __call__(self, points: np.ndarray, frames: np.ndarray,
                  previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """o [N, 3] and the number of cameras used [N] (0 where o is empty)."""
+        o, used, _ = self.observe(points, frames, previous)
+        return o, used
+
+    def observe(self, points: np.ndarray, frames: np.ndarray, previous: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """o [N, 3], cameras used [N] and, with flow, E_F's rows [N, 3, 4] (R | t: the
+        tip's motion D = X_{k-1} - X_k should make R D = t; zero rows where none saw it)."""
         n = len(points)
         p4 = np.zeros((n, 4), np.float32)
         p4[:, :3] = points
@@ -90,9 +108,14 @@ class Observer:
         out = np.empty((n, 4), np.float32)
         rt = self.rt
         d_out = rt.empty(out.nbytes, "observed orientations")
+        rows = np.empty((n if self.has_flow else 1, 3, 4), np.float32)
+        d_rows = rt.empty(rows.nbytes, "flow rows")
         self.kernel(rt.queue, (max(1, -(-n // 8)) * 8,), (8,), rt.to_device(p4, "tips"),
                     rt.to_device(d4, "previous directions"),
                     rt.to_device(np.asarray(frames, np.int32), "frames"), np.int32(n),
-                    self.d_cams, self.d_vis, self.d_ld, self.grid, self.d_pyr, self.d_info, d_out)
+                    self.d_cams, self.d_vis, self.d_ld, self.grid, self.d_pyr, self.d_info,
+                    self.d_flow, d_out, d_rows)
         cl.enqueue_copy(rt.queue, out, d_out)
-        return out[:, :3], out[:, 3].astype(np.int32)
+        if self.has_flow:
+            cl.enqueue_copy(rt.queue, rows, d_rows)
+        return out[:, :3], out[:, 3].astype(np.int32), rows if self.has_flow else None

@@ -114,10 +114,36 @@ def prepare(capture: Capture, config: Config, rt, st: "_Stages", t: dict,
     return labels, theta, conf, volume, r
 
 
+def flow_stage(capture: Capture, config: Config, folder, hashes: dict, t: dict,
+               progress: bool = False, log=lambda m: None) -> np.ndarray | None:
+    """Backward optical flow for E_F (only when growth.alpha5 > 0 and there are frames to
+    tie), kept as OUT/stages/flow.npz beside the maps it goes with."""
+    import hashlib
+
+    from .flow import backward_flow, flow_key
+    if not (config.growth.alpha5 > 0 and capture.n_frames > 1):
+        return None
+    t0 = time.perf_counter()
+    stamp = None
+    if folder is not None:
+        key = hashlib.sha256(flow_key(config.growth).encode()).hexdigest()[:16]
+        stamp = f"{hashes.get('maps', '')}:{key}"
+        a = folder.load("flow", stamp)
+        if a is not None:
+            log(f"flow: reusing {folder.path('flow')}")
+            t["flow_loaded"] = time.perf_counter() - t0
+            return a["flow"]
+    flow = backward_flow(capture, config.growth, progress)
+    if folder is not None and config.run.keep_stages:
+        folder.save("flow", stamp, {"flow": flow})
+    t["flow"] = time.perf_counter() - t0
+    return flow
+
+
 def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, config: Config,
                rt, folder, stamp: str, progress: bool = False, log=lambda m: None,
-               name: str = "growth.partial", labels: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               name: str = "growth.partial", labels: np.ndarray | None = None,
+               flow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Growth of these roots, checkpointed under OUT/stages/<name> and resumed from it."""
     resume = save = None
     if folder is not None:
@@ -127,7 +153,7 @@ def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, co
                 f"{folder.path(name)}")
         save = lambda state: folder.save(name, stamp, state)  # noqa: E731
     positions, count = grow(volume, r, theta, conf, config, rt, progress, resume, save,
-                            config.run.checkpoint_seconds, labels=labels)
+                            config.run.checkpoint_seconds, labels=labels, flow=flow)
     return positions, count
 
 
@@ -153,9 +179,11 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
         t0 = time.perf_counter()
         a = st.get("growth")
         if a is None:
+            flow = flow_stage(capture, config, folder, hashes, t, progress, log)
+            t0 = time.perf_counter()
             positions, count = grow_stage(volume, r, theta, conf, config, rt, folder,
                                           hashes.get("growth", ""), progress, log, PARTIAL,
-                                          labels)
+                                          labels, flow)
             st.put("growth", {"positions": positions, "count": count}, config.run.keep_stages)
             if folder is not None:
                 folder.drop(PARTIAL)

@@ -220,18 +220,51 @@ def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = N
 
 
 def growth_machinery(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
-                     config: Config | None = None, device=None) -> tuple:
+                     config: Config | None = None, device=None,
+                     flow: np.ndarray | None = None) -> tuple:
     """The observer (map pyramids on the device) and the segment step (fields on the device):
-    built once per capture, whatever the number of hairs."""
+    built once per capture, whatever the number of hairs. flow: [F, C, H, W, 2] backward
+    optical flow (hairocl.flow), needed when growth.alpha5 > 0 (the position term E_F)."""
     cfg = (config or Config()).growth
     F = volume.occupancy.shape[0]
-    return Observer(volume, theta, confidence, cfg, device), SegmentStep(volume, F, cfg, device)
+    if cfg.alpha5 > 0 and flow is None and F > 1:
+        raise ValueError("growth.alpha5 > 0 (the position term E_F) needs the capture's optical "
+                         "flow: pass flow=hairocl.flow.backward_flow(capture, config.growth)")
+    use = flow if cfg.alpha5 > 0 and F > 1 else None
+    return (Observer(volume, theta, confidence, cfg, device, flow=use),
+            SegmentStep(volume, F, cfg, device))
+
+
+# device bytes one hair holds during a segment, per frame: the observer's tip, previous
+# direction, result and flow rows, the step's tips, previous, observed, flow rows, initial
+# and new directions, ld (float4s and a float), with room to spare
+HAIR_FRAME_BYTES = 16 * 16
+
+
+def batch_size(rt, frames: int) -> int:
+    """Hairs per launch (growth.batch_size = 0): what a quarter of the device's memory holds."""
+    return max(1, rt.fit_count(HAIR_FRAME_BYTES * max(1, frames), fraction=0.25))
+
+
+def _segment(obs: Observer, step: SegmentStep, P: np.ndarray, pd: np.ndarray, l: int,
+             ls: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One batch's next segment: directions [n, F, 3], ld at the new tips [n, F] and whether
+    each frame had an observed orientation [n, F]."""
+    n, F = P.shape[:2]
+    o, used, rows = obs.observe(P.reshape(-1, 3), np.tile(np.arange(F), n), pd.reshape(-1, 3))
+    o, has_o = o.reshape(n, F, 3), (used > 0).reshape(n, F)
+    if rows is not None:
+        rows = rows.reshape(n, F, 3, 4)
+    d, _, _, ld_new = step(P, pd, o, has_o, np.full(n, (l - 1) * ls), np.full(n, l),
+                           with_ld=True, flow=rows)
+    return d, ld_new, has_o
 
 
 def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray,
          config: Config | None = None, device=None, progress: bool = True,
          resume: dict | None = None, checkpoint=None, checkpoint_seconds: float = -1.0,
-         machinery: tuple | None = None, labels: np.ndarray | None = None) -> tuple:
+         machinery: tuple | None = None, labels: np.ndarray | None = None,
+         flow: np.ndarray | None = None) -> tuple:
     """Grow every root's hair; returns positions [R, F, P, 3] and point counts [R].
 
     theta, confidence: [F, C, H, W] orientation maps of every frame and camera.
@@ -239,6 +272,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     state; passing that state back as resume continues where it stopped, bit for bit.
     machinery: (Observer, SegmentStep) of growth_machinery, to reuse their device uploads.
     labels: [C, F, H, W] segmentation, for the hair-label stop test (growth.hair_stop).
+    flow: [F, C, H, W, 2] backward optical flow, for E_F (growth.alpha5 > 0).
     """
     import time
     cfg = (config or Config()).growth
@@ -246,7 +280,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     R = len(roots)
     ls = cfg.segment_length
     max_seg = max(1, int(np.floor(cfg.max_length / ls)))
-    obs, step = machinery or growth_machinery(volume, theta, confidence, config, device)
+    obs, step = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
+    batch = cfg.batch_size if cfg.batch_size > 0 else batch_size(step.rt, F)
     if resume is not None:
         tips, prev = resume["tips"].copy(), resume["prev"].copy()
         count, active = resume["count"].copy(), resume["active"].copy()
@@ -274,10 +309,11 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
             break
         P, pd = tips[active], prev[active]
         n = len(active)
-        o, used = obs(P.reshape(-1, 3), np.tile(np.arange(F), n), pd.reshape(-1, 3))
-        o, has_o = o.reshape(n, F, 3), (used > 0).reshape(n, F)
-        d, _, _, ld_new = step(P, pd, o, has_o, np.full(n, (l - 1) * ls), np.full(n, l),
-                               with_ld=True)
+        d, ld_new, has_o = np.empty((n, F, 3), np.float32), np.empty((n, F), np.float32), \
+            np.empty((n, F), bool)
+        for lo in range(0, n, batch):
+            b = slice(lo, min(n, lo + batch))
+            d[b], ld_new[b], has_o[b] = _segment(obs, step, P[b], pd[b], l, ls)
         new = P + ls * d
         off = None
         if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:

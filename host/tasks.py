@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hairocl.capture import load_capture
-from hairocl.reconstruct import (_Stages, conclude, grow_stage, prepare, reconstruct,
-                                 write_result)
+from hairocl.reconstruct import (_Stages, conclude, flow_stage, grow_stage, prepare,
+                                 reconstruct, write_result)
 from hairocl.resume import ResultFolder, stage_hashes
 from hairocl.roots import Roots
 from hairocl.volume import Volume
@@ -62,12 +62,15 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
         st = _Stages(folder, hashes, lambda m: None)
         t: dict = {}
         labels, theta, conf, volume, r = prepare(capture, config, rt, st, t)
+        flow = flow_stage(capture, config, folder, hashes, t)
         out = {"roots": len(r), "seconds": time.perf_counter() - t0, "stage_seconds": t,
                "device": rt.name}
         if shared is not None:                       # Ray: into the object store
             out["arrays"] = {"theta": theta, "confidence": conf, "labels": labels,
                              "roots": r.__dict__,
                              "volume": volume.to_arrays()}
+            if flow is not None:
+                out["arrays"]["flow"] = flow
         return out
     if task.kind == "grow":
         if shared is not None:
@@ -88,9 +91,11 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
         name = chunk_name(task.lo, task.hi)
         a = folder.load(name, stamp)
         if a is None:
+            flow = shared.get("flow") if shared is not None else \
+                flow_stage(capture, config, folder, hashes, {})
             pos, count = grow_stage(volume, r.take(slice(task.lo, task.hi)), theta, conf,
                                     config, rt, folder, stamp, name=name + ".partial",
-                                    labels=labels)
+                                    labels=labels, flow=flow)
             folder.save(name, stamp, {"positions": pos, "count": count})
             folder.drop(name + ".partial")
         return {"hairs": task.hi - task.lo, "seconds": time.perf_counter() - t0,

@@ -50,10 +50,11 @@ inline float3 project_point(__global const float *c, const float3 p)
     return (float3)(c[0] * xd + c[4] * yd + c[2], c[1] * yd + c[3], pc.z);
 }
 
-/* The unit normal of the plane through the camera centre whose image is the line through
- * the projection of p with angle theta: n = J^T e_perp, J the projection's Jacobian at p
- * (distortion included), e_perp the line's normal in the image. */
-inline float3 line_plane_normal(__global const float *c, const float3 p, const float theta)
+/* J^T e_perp, J the projection's Jacobian at p (distortion included, pixels per metre),
+ * e_perp = (-sin theta, cos theta) the normal of the image line through the projection of
+ * p with angle theta: the gradient of the point's signed pixel distance from that line.
+ * Its direction is the normal of the plane through the camera centre and the line. */
+inline float3 line_plane_gradient(__global const float *c, const float3 p, const float theta)
 {
     const float3 pc = (float3)(c[10] * p.x + c[11] * p.y + c[12] * p.z + c[19],
                                c[13] * p.x + c[14] * p.y + c[15] * p.z + c[20],
@@ -77,7 +78,14 @@ inline float3 line_plane_normal(__global const float *c, const float3 p, const f
     const float3 n = (float3)(c[10] * q.x + c[13] * q.y + c[16] * q.z,
                               c[11] * q.x + c[14] * q.y + c[17] * q.z,
                               c[12] * q.x + c[15] * q.y + c[18] * q.z);
-    return normalize(n);
+    return n;
+}
+
+/* The unit normal of the plane through the camera centre whose image is the line through
+ * the projection of p with angle theta (see line_plane_gradient). */
+inline float3 line_plane_normal(__global const float *c, const float3 p, const float theta)
+{
+    return normalize(line_plane_gradient(c, p, theta));
 }
 
 /* Eigenvalues l0 <= l1 <= l2 of a symmetric 3x3 matrix (trigonometric method) and the

@@ -10,9 +10,23 @@
  * length of the averaged doubled-angle vector. o is the eigenvector of
  * M = sum_j w_j n_j n_j^T with the smallest eigenvalue, empty with fewer than two cameras
  * or when (l1 - l0) / tr M < DEGENERACY; its sign agrees with the previous direction.
+ *
+ * With FLOW (frames f >= 1), the same cameras also give the normal-flow constraint of the
+ * position term E_F (ALGORITHM-style notes in docs/DECISIONS.md): camera j's backward
+ * optical flow b_j (frame f to f - 1) at the tip, across its line, says how far the point
+ * moved off plane j: n_j . (X_{f-1} - X_f) = s_j = e_perp . b_j / |J^T e_perp| (metres).
+ * With weights w_j / sum w, the quadratic sum_j w_j (n_j . D - s_j)^2 is written as three
+ * rows |R D - t|^2 (R = L^T, L the Cholesky factor of M / tr M + FLOW_RIDGE I, t = L^-1 b,
+ * up to a constant): flow_out[3 i + r] = (R_r, t_r). Zero rows where no camera saw it.
  */
 #if !defined(NCAM) || !defined(VIS_T) || !defined(DEGENERACY) || !defined(LEVELS)
 #error "grow.cl needs -D NCAM, VIS_T, DEGENERACY, LEVELS"
+#endif
+#ifndef FLOW
+#define FLOW 0
+#endif
+#if FLOW && (!defined(FLOW_W) || !defined(FLOW_H) || !defined(FLOW_RIDGE))
+#error "grow.cl's flow rows need -D FLOW_W, FLOW_H, FLOW_RIDGE"
 #endif
 
 typedef struct {
@@ -47,6 +61,24 @@ inline float ld_at(__global const half *ld, const grid_t g, const int f, const f
     return v - length(c - cc) * g.voxel;
 }
 
+#if FLOW
+/* Bilinear backward flow (pixels, stored as half pairs) of image `img` at (u, v). */
+inline float2 flow_at(__global const half *flow, const int img, float u, float v)
+{
+    u = clamp(u, 0.0f, (float)(FLOW_W - 1));
+    v = clamp(v, 0.0f, (float)(FLOW_H - 1));
+    const int x0 = min((int)floor(u), FLOW_W - 1), y0 = min((int)floor(v), FLOW_H - 1);
+    const int x1 = min(x0 + 1, FLOW_W - 1), y1 = min(y0 + 1, FLOW_H - 1);
+    const float fx = u - (float)x0, fy = v - (float)y0;
+    const size_t base = (size_t)img * FLOW_W * FLOW_H;
+    const float2 a = vload_half2(base + (size_t)y0 * FLOW_W + x0, flow);
+    const float2 b = vload_half2(base + (size_t)y0 * FLOW_W + x1, flow);
+    const float2 c = vload_half2(base + (size_t)y1 * FLOW_W + x0, flow);
+    const float2 d = vload_half2(base + (size_t)y1 * FLOW_W + x1, flow);
+    return mix(mix(a, b, fx), mix(c, d, fx), fy);
+}
+#endif
+
 __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
                            __global const float4 *previous, /* [N] previous directions */
                            __global const int *frames,      /* [N] frame of each tip */
@@ -57,7 +89,9 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
                            const grid_t g,
                            __global const float4 *pyr,      /* all pyramids, float4 cells */
                            __global const int4 *levels,     /* [F * NCAM, LEVELS] */
-                           __global float4 *out)            /* [N] (o, cameras used) */
+                           __global const half *flow,       /* [F * NCAM, H, W, 2] (FLOW) */
+                           __global float4 *out,            /* [N] (o, cameras used) */
+                           __global float4 *flow_out)       /* [N, 3] rows (R, t) (FLOW) */
 {
     const int i = get_global_id(0);
     if (i >= n) return;
@@ -69,6 +103,9 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
     const float rho = fabs(ld_at(ld, g, f, P));
     float m00 = 0.0f, m01 = 0.0f, m02 = 0.0f, m11 = 0.0f, m12 = 0.0f, m22 = 0.0f;
     int used = 0;
+#if FLOW
+    float3 fb = (float3)(0.0f);  /* sum_j w_j s_j n_j */
+#endif
     for (int j = 0; j < NCAM; ++j) {
         if (!((bits >> j) & 1)) continue;
         __global const float *cam = cams + j * CAM_STRIDE;
@@ -81,7 +118,15 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
         const float w = length(a.xy);          /* mean confidence x coherence */
         if (!(w > 0.0f)) continue;
         const float theta = 0.5f * atan2(a.y, a.x);
-        const float3 nj = line_plane_normal(cam, P, theta);
+        const float3 gj = line_plane_gradient(cam, P, theta);
+        const float gl = length(gj);
+        const float3 nj = gj / gl;
+#if FLOW
+        if (f > 0) {
+            const float2 b = flow_at(flow, f * NCAM + j, uvz.x, uvz.y);
+            fb += (w * (-sin(theta) * b.x + cos(theta) * b.y) / gl) * nj;
+        }
+#endif
         m00 += w * nj.x * nj.x; m01 += w * nj.x * nj.y; m02 += w * nj.x * nj.z;
         m11 += w * nj.y * nj.y; m12 += w * nj.y * nj.z; m22 += w * nj.z * nj.z;
         ++used;
@@ -98,6 +143,28 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
         }
     }
     out[i] = result;
+#if FLOW
+    float4 R0 = (float4)(0.0f), R1 = (float4)(0.0f), R2 = (float4)(0.0f);
+    if (f > 0 && used >= 1 && tr > 0.0f) {
+        const float s = 1.0f / tr, rg = (float)FLOW_RIDGE;
+        /* Cholesky of M / tr M + ridge I (positive definite), then t = L^-1 b / tr M */
+        const float l00 = sqrt(m00 * s + rg);
+        const float l10 = m01 * s / l00, l20 = m02 * s / l00;
+        const float l11 = sqrt(fmax(m11 * s + rg - l10 * l10, 1e-12f));
+        const float l21 = (m12 * s - l20 * l10) / l11;
+        const float l22 = sqrt(fmax(m22 * s + rg - l20 * l20 - l21 * l21, 1e-12f));
+        const float3 b = fb * s;
+        const float t0 = b.x / l00;
+        const float t1 = (b.y - l10 * t0) / l11;
+        const float t2 = (b.z - l20 * t0 - l21 * t1) / l22;
+        R0 = (float4)(l00, l10, l20, t0);
+        R1 = (float4)(0.0f, l11, l21, t1);
+        R2 = (float4)(0.0f, 0.0f, l22, t2);
+    }
+    flow_out[3 * i] = R0;
+    flow_out[3 * i + 1] = R1;
+    flow_out[3 * i + 2] = R2;
+#endif
 }
 
 /* ------------------------------------------------------------------------------------
@@ -114,15 +181,18 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
  *              (R0 theta / Ls)^4), segments l >= 2
  *   12   E_B^S sqrt(alpha4) max(0, (A2 - ld(P_k + Ls d_k)) / (A2 - A1))
  *   13   E_B^H sqrt(alpha4) max(0, (B2 - lh(P_k + Ls d_k)) / (B2 - B1))
+ *   14-16 E_F  sqrt(alpha5) (R_k (X_{k-1} - X_k) - t_k) / Ls, X_k = P_k + Ls d_k, k >= 1, with
+ *              frame k's flow rows (R_k, t_k) from grow_observe (FLOW_TERM; zero rows: unseen)
  * ------------------------------------------------------------------------------------ */
 #if defined(NF)
 #if !defined(DIST_PAPER) || !defined(ALPHA1) || !defined(ALPHA2) || !defined(ALPHA3) || \
     !defined(ALPHA4) || !defined(LS) || !defined(R0) || !defined(RA1) || !defined(RA2) || \
     !defined(RB1) || !defined(RB2) || !defined(WMIN) || !defined(WSCALE) || \
-    !defined(MAXIT) || !defined(TOL) || !defined(LAMBDA0)
+    !defined(MAXIT) || !defined(TOL) || !defined(LAMBDA0) || !defined(ALPHA5) || \
+    !defined(FLOW_TERM)
 #error "grow.cl's segment step needs the growth defines (see hairocl/growth.py)"
 #endif
-#define NROW 14
+#define NROW 17
 
 /* Trilinear value and gradient of a float or half grid, continued past the grid. */
 inline float4 field_at(__global const half *hgrid, __global const float *fgrid, const grid_t g,
@@ -169,6 +239,9 @@ inline void tangent_basis(const float3 d, float3 *e1, float3 *e2)
 typedef struct {
     float3 P, prev, o;
     float has_o;
+#if FLOW_TERM
+    float4 fr[3];   /* flow rows (R, t) of this frame */
+#endif
 } frame_in_t;
 
 /* Residual rows of frame k and their Jacobian columns (see the table above). */
@@ -252,6 +325,20 @@ inline void linearize(const frame_in_t *in, const float3 *d, const float3 *e1, c
         const float s = -cb * (float)LS / ((float)RB2 - (float)RB1);
         J[13][2] = s * dot(fh.xyz, a1); J[13][3] = s * dot(fh.xyz, a2);
     }
+#if FLOW_TERM
+    if (k > 0) {
+        const float cf = sqrt((float)ALPHA5);
+        const float3 dm = d[k - 1], b1 = e1[k - 1], b2 = e2[k - 1];
+        const float3 D = (in[k - 1].P - in[k].P) / (float)LS + (dm - dk);  /* (X_{k-1}-X_k)/Ls */
+        for (int i = 0; i < 3; ++i) {
+            const float4 q = in[k].fr[i];
+            const float3 R = q.xyz;
+            r[14 + i] = cf * (dot(R, D) - q.w / (float)LS);
+            J[14 + i][0] = cf * dot(R, b1); J[14 + i][1] = cf * dot(R, b2);
+            J[14 + i][2] = -cf * dot(R, a1); J[14 + i][3] = -cf * dot(R, a2);
+        }
+    }
+#endif
 }
 
 inline float smooth_weight(const float grown)
@@ -260,7 +347,8 @@ inline float smooth_weight(const float grown)
 }
 
 inline void load_frames(__global const float4 *P, __global const float4 *prev,
-                        __global const float4 *obs, const int h, frame_in_t *in)
+                        __global const float4 *obs, __global const float4 *flow, const int h,
+                        frame_in_t *in)
 {
     for (int k = 0; k < NF; ++k) {
         const float4 o = obs[h * NF + k];
@@ -268,12 +356,16 @@ inline void load_frames(__global const float4 *P, __global const float4 *prev,
         in[k].prev = prev[h * NF + k].xyz;
         in[k].o = o.xyz;
         in[k].has_o = o.w;
+#if FLOW_TERM
+        for (int i = 0; i < 3; ++i) in[k].fr[i] = flow[(h * NF + k) * 3 + i];
+#endif
     }
 }
 
 /* Residuals, Jacobians and tangent bases at the given directions (for checks). */
 __kernel void grow_linearize(__global const float4 *P, __global const float4 *prev,
-                             __global const float4 *obs, __global const float4 *dirs,
+                             __global const float4 *obs, __global const float4 *flow,
+                             __global const float4 *dirs,
                              __global const float *grown, __global const int *segment,
                              const int n, __global const half *ldg, __global const float *lhg,
                              const grid_t g, __global const int *frame_ids,
@@ -284,7 +376,7 @@ __kernel void grow_linearize(__global const float4 *P, __global const float4 *pr
     if (h >= n) return;
     frame_in_t in[NF];
     float3 d[NF], e1[NF], e2[NF];
-    load_frames(P, prev, obs, h, in);
+    load_frames(P, prev, obs, flow, h, in);
     for (int k = 0; k < NF; ++k) {
         d[k] = normalize(dirs[h * NF + k].xyz);
         tangent_basis(d[k], &e1[k], &e2[k]);
@@ -321,7 +413,8 @@ inline float energy_of(const frame_in_t *in, const float3 *d, const float3 *e1, 
  * solved in O(NF) by a block Thomas recursion; damping (Marquardt's diagonal scaling)
  * follows the gain ratio (Nielsen's rule). */
 __kernel void grow_step(__global const float4 *P, __global const float4 *prev,
-                        __global const float4 *obs, __global const float4 *init,
+                        __global const float4 *obs, __global const float4 *flow,
+                        __global const float4 *init,
                         __global const float *grown, __global const int *segment, const int n,
                         __global const half *ldg, __global const float *lhg, const grid_t g,
                         __global const int *frame_ids,
@@ -335,7 +428,7 @@ __kernel void grow_step(__global const float4 *P, __global const float4 *prev,
     frame_in_t in[NF];
     float3 d[NF], e1[NF], e2[NF], dn[NF], f1[NF], f2[NF];
     float D[NF][3], U[NF][4], G[NF][2], C[NF][3], Y[NF][2], X[NF][2];
-    load_frames(P, prev, obs, h, in);
+    load_frames(P, prev, obs, flow, h, in);
     for (int k = 0; k < NF; ++k) {
         d[k] = normalize(init[h * NF + k].xyz);
         tangent_basis(d[k], &e1[k], &e2[k]);

@@ -7,14 +7,17 @@ import numpy as np
 from scipy.optimize import least_squares
 
 
-def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None):
-    """All residual rows of one hair (F frames), in the kernel's order per frame."""
+def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None, flow=None):
+    """All residual rows of one hair (F frames), in the kernel's order per frame.
+
+    flow: E_F's rows [F, 3, 4] (R | t), used when cfg.alpha5 > 0."""
     F = len(d)
+    Ls = cfg.segment_length
     ids = np.arange(F) if frame_ids is None else frame_ids
     W = cfg.w_min + (1 - cfg.w_min) * np.exp(-grown / cfg.w_scale)
     out = []
     for k in range(F):
-        r = np.zeros(14)
+        r = np.zeros(17)
         if has_o[k]:
             if cfg.distance == "paper":
                 r[0] = 1 - d[k] @ o[k]
@@ -38,6 +41,11 @@ def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None)
         lh = float(volume.lh(x[None])[0])
         r[12] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.a2 - ld) / (cfg.a2 - cfg.a1))
         r[13] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.b2 - lh) / (cfg.b2 - cfg.b1))
+        if k > 0 and flow is not None and cfg.alpha5 > 0:
+            # the tips' motion back a frame, in segment lengths, against frame k's planes
+            D = ((P[k - 1] + Ls * d[k - 1]) - (P[k] + Ls * d[k])) / Ls
+            R, t = flow[k, :, :3], flow[k, :, 3]
+            r[14:17] = np.sqrt(cfg.alpha5) * (R @ D - t / Ls)
         out.append(r)
     return np.concatenate(out)
 
@@ -55,7 +63,8 @@ def basis(d0):
     return e1, np.cross(d0, e1)
 
 
-def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg, tol=1e-12):
+def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg, tol=1e-12,
+                    flow=None):
     """Directions [F, 3] minimizing the energy from init, by SciPy's LM (tight tolerances
     for the correctness tests; the benchmark passes SciPy's default, 1e-8)."""
     d0 = init / np.linalg.norm(init, axis=1, keepdims=True)
@@ -67,7 +76,7 @@ def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg, tol=1e
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def f(x):
-        return residuals(dirs(x), P, prev, o, has_o, grown, segment, volume, cfg)
+        return residuals(dirs(x), P, prev, o, has_o, grown, segment, volume, cfg, flow=flow)
 
     sol = least_squares(f, np.zeros(2 * len(d0)), method="lm", xtol=tol, ftol=tol,
                         gtol=tol, max_nfev=4000)

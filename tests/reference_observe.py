@@ -62,3 +62,46 @@ def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
         return None, used, gap
     o = vec[:, 0]
     return (o if o @ prev >= 0 else -o), used, gap
+
+
+def bilinear(img: np.ndarray, u: float, v: float) -> np.ndarray:
+    """Clamp-to-edge bilinear read of an [H, W, ...] array at pixel (u, v)."""
+    h, w = img.shape[:2]
+    x, y = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+    x0, y0 = min(int(np.floor(x)), w - 1), min(int(np.floor(y)), h - 1)
+    x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+    fx, fy = x - x0, y - y0
+    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
+            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
+
+
+def flow_reference(volume, pyramids, flows, cams, P, frame, step: float = 1e-5):
+    """E_F's quadratic at P in frame k >= 1, or None where no camera sees P: M (trace one)
+    and b, so that sum_j w_j (n_j . D - s_j)^2 / sum w = D^T M D - 2 b . D + const, with
+    s_j camera j's backward flow across its line over the pixels per metre that moving
+    along n_j gives (central differences of the projection); flows[k][j] = [H, W, 2]."""
+    vis = volume.visible(P[None], frame)[0]
+    rho = abs(float(volume.ld(P[None], frame)[0]))
+    M, b, wsum = np.zeros((3, 3)), np.zeros(3), 0.0
+    for j, c in enumerate(cams):
+        if not vis[j]:
+            continue
+        uv, z = c.project(P[None], return_depth=True)
+        uv, z = uv[0], z[0]
+        if not (z > 1e-9 and c.in_image(uv[None])[0]):
+            continue
+        a = pyr_disk(pyramids[frame][j], uv[0], uv[1], max(rho * c.K[0, 0] / z, 1.0))
+        w = np.hypot(a[0], a[1])
+        if not w > 0:
+            continue
+        theta = 0.5 * np.arctan2(a[1], a[0])
+        n = plane_normal(c, uv, theta)
+        e = np.array([-np.sin(theta), np.cos(theta)])
+        du = (c.project((P + step * n)[None])[0] - c.project((P - step * n)[None])[0]) / (2 * step)
+        s = e @ bilinear(flows[frame][j], uv[0], uv[1]) / (e @ du)
+        M += w * np.outer(n, n)
+        b += w * s * n
+        wsum += w
+    if wsum <= 0:
+        return None
+    return M / wsum, b / wsum

@@ -30,6 +30,20 @@ def _fields(rng, F, shape=(24, 24, 24), voxel=1.5e-3):
                   [], 1, cams)
 
 
+def _flow_rows(rng, H, F, ridge=1e-3):
+    """Random E_F rows (R | t) as grow_observe writes them: R = L^T, L the Cholesky factor of
+    a trace-one PSD matrix plus the ridge; t a few millimetres; frame 0 and a fifth of the
+    rest zero (no camera saw the tip)."""
+    A = rng.normal(size=(H, F, 3, rng.integers(1, 4)))
+    M = A @ np.swapaxes(A, -1, -2)
+    M /= np.trace(M, axis1=-2, axis2=-1)[..., None, None]
+    L = np.linalg.cholesky(M + ridge * np.eye(3))
+    rows = np.concatenate([np.swapaxes(L, -1, -2), rng.normal(0, 2e-3, (H, F, 3, 1))], -1)
+    rows[:, 0] = 0
+    rows[rng.random((H, F)) < 0.2] = 0
+    return rows
+
+
 def _problem(rng, H, F):
     P = rng.normal(0, 0.002, (H, F, 3))
     base = rng.normal(size=(H, 1, 3))
@@ -43,18 +57,27 @@ def _problem(rng, H, F):
     return P, prev, o, has_o, grown, segment
 
 
-@pytest.mark.parametrize("distance", ["chord", "paper"])
-def test_jacobian_matches_finite_differences(runtime, distance):
+@pytest.mark.parametrize("distance,alpha5", [("chord", 0.0), ("paper", 0.0), ("chord", 0.5)])
+def test_jacobian_matches_finite_differences(runtime, distance, alpha5):
     rng = np.random.default_rng(11)
     F, H = 5, 40
     vol = _fields(rng, F)
-    cfg = GrowthConfig(distance=distance)
+    cfg = GrowthConfig(distance=distance, alpha5=alpha5)
     step = SegmentStep(vol, F, cfg, runtime)
     P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    P *= 0.2   # tips a fraction of a segment apart: E_F's rows stay of order one
+    flow = _flow_rows(rng, H, F) * [1, 1, 1, 0.2]
     segment[:] = 5
     d = prev + rng.normal(0, 0.2, prev.shape)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    r, J, basis = step.linearize(P, prev, o, has_o, grown, segment, d)
+    r, J, basis = step.linearize(P, prev, o, has_o, grown, segment, d, flow)
+    if alpha5 > 0:   # the kernel's E_F rows are the reference's
+        from reference_growth import residuals
+        for i in range(0, H, 7):
+            want = residuals(d[i], P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol,
+                             cfg, flow=flow[i]).reshape(F, -1)[:, 14:]
+            assert np.allclose(r[i, :, 14:], want, rtol=1e-4, atol=1e-4), i
+        assert np.abs(r[:, 1:, 14:]).max() > 0.1
     h = 1e-3
     checked = 0
     for k in range(F):
@@ -63,8 +86,8 @@ def test_jacobian_matches_finite_differences(runtime, distance):
             e = basis[:, k, c]
             dp[:, k] = (d[:, k] + h * e) / np.linalg.norm(d[:, k] + h * e, axis=-1, keepdims=True)
             dm[:, k] = (d[:, k] - h * e) / np.linalg.norm(d[:, k] - h * e, axis=-1, keepdims=True)
-            rp = step.linearize(P, prev, o, has_o, grown, segment, dp)[0]
-            rm = step.linearize(P, prev, o, has_o, grown, segment, dm)[0]
+            rp = step.linearize(P, prev, o, has_o, grown, segment, dp, flow)[0]
+            rm = step.linearize(P, prev, o, has_o, grown, segment, dm, flow)[0]
             fd = (rp - rm) / (2 * h)                       # [H, F, NROW]
             # frame k's rows depend on d_k through columns 2, 3; frame k+1's through 0, 1
             for kk, col in ((k, 2 + c), (k + 1, c)):
@@ -73,7 +96,8 @@ def test_jacobian_matches_finite_differences(runtime, distance):
                 got, want = J[:, kk, :, col], fd[:, kk]
                 # the ramps have a kink at zero: skip rows within a step of it
                 smooth = np.ones_like(got, bool)
-                smooth[:, 12:] = (np.abs(rp[:, kk, 12:]) > 1e-4) == (np.abs(rm[:, kk, 12:]) > 1e-4)
+                smooth[:, 12:14] = ((np.abs(rp[:, kk, 12:14]) > 1e-4)
+                                    == (np.abs(rm[:, kk, 12:14]) > 1e-4))
                 err = np.abs(got - want)[smooth]
                 scale = np.maximum(np.abs(want[smooth]), 1.0)
                 assert np.all(err <= JAC_RTOL * scale), (k, c, kk, err.max())
@@ -81,21 +105,27 @@ def test_jacobian_matches_finite_differences(runtime, distance):
     assert checked > 1000
 
 
-@pytest.mark.parametrize("F", [1, 2, 5, 12])
-def test_energy_no_worse_than_scipy(runtime, F):
+@pytest.mark.parametrize("F,alpha5", [(1, 0.0), (2, 0.0), (5, 0.0), (12, 0.0), (2, 0.3),
+                                      (12, 0.3)])
+def test_energy_no_worse_than_scipy(runtime, F, alpha5):
     rng = np.random.default_rng(100 + F)
     H = 12 if F < 12 else 6
     vol = _fields(rng, F)
-    cfg = GrowthConfig(max_iterations=60, tolerance=1e-9)
+    cfg = GrowthConfig(max_iterations=60, tolerance=1e-9, alpha5=alpha5)
     step = SegmentStep(vol, F, cfg, runtime)
     P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    flow = _flow_rows(rng, H, F) if alpha5 > 0 else None
+    if alpha5 > 0:
+        P *= 0.2
+        flow[..., 3] *= 0.2
     init = initial_directions(o, has_o, prev)
-    d, E_kernel, iters = step(P, prev, o, has_o, grown, segment)
+    d, E_kernel, iters = step(P, prev, o, has_o, grown, segment, flow=flow)
     for i in range(H):
         args = (P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol, cfg)
-        e_k = energy(d[i].astype(np.float64), *args)
-        ref = solve_reference(init[i], *args)
-        e_r = energy(ref, *args)
+        fl = None if flow is None else flow[i]
+        e_k = energy(d[i].astype(np.float64), *args, flow=fl)
+        ref = solve_reference(init[i], *args, flow=fl)
+        e_r = energy(ref, *args, flow=fl)
         assert np.isclose(e_k, E_kernel[i], rtol=1e-3, atol=1e-5), (e_k, E_kernel[i])
         assert e_k <= e_r * (1 + ENERGY_RTOL) + ENERGY_ATOL, (F, i, e_k, e_r, iters[i])
     assert np.allclose(np.linalg.norm(d, axis=-1), 1, atol=1e-5)

@@ -15,7 +15,10 @@ import pytest
 import hairocl
 from hairocl.host import ManifestError, load_manifest, run_batch, summary_table
 
-SET = {"roots.count": 400, "growth.max_length": 0.1, "run.animation": "none"}
+# E_F on (growth.alpha5): a spread capture's grow tasks must get the prepare task's
+# optical flow (from OUT/stages, or Ray's object store) to match a single run
+SET = {"roots.count": 400, "growth.max_length": 0.1, "run.animation": "none",
+       "growth.alpha5": 0.1}
 
 
 def _manifest(folder: Path, entries: list[dict], retries: int = 1) -> Path:

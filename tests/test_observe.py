@@ -8,7 +8,7 @@ from hairocl.config import GrowthConfig
 from hairocl.observe import Observer, pyramid_cells
 from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
 from hairocl.volume import Grid, Volume
-from reference_observe import observe_reference
+from reference_observe import flow_reference, observe_reference
 
 ANGLE_TOL_DEG = 0.1      # issue 5
 GAP_MARGIN = 2e-3        # sets this close to the degeneracy threshold may go either way
@@ -125,3 +125,70 @@ def test_opposite_cameras_are_degenerate(runtime):
     obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
     o, used = obs(P[None], np.zeros(1, int), np.array([[0, 0, 1.0]]))
     assert used[0] == 0
+
+
+def _smooth_flow(rng, frames, n_cams, H=72, W=96):
+    """Backward flow fields of a few pixels, affine in the image, stored as half."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    flow = np.zeros((frames, n_cams, H, W, 2), np.float16)
+    for f in range(1, frames):
+        for j in range(n_cams):
+            c = rng.normal(0, 2, 2)
+            A = rng.normal(0, 0.03, (2, 2))
+            flow[f, j] = np.stack([c[0] + A[0, 0] * xx + A[0, 1] * yy,
+                                   c[1] + A[1, 0] * xx + A[1, 1] * yy], -1)
+    return flow
+
+
+def _quadratic(rows, ridge):
+    """M and b from grow_observe's rows (R | t): R^T R = M + ridge I, R^T t = b."""
+    R, t = rows[:, :, :3].astype(np.float64), rows[:, :, 3].astype(np.float64)
+    return (np.einsum("nri,nrj->nij", R, R) - ridge * np.eye(3), np.einsum("nri,nr->ni", R, t))
+
+
+def test_flow_rows_match_reference(runtime):
+    cfg = GrowthConfig()
+    for seed, n_cams, frames in [(21, 6, 3), (22, 4, 2)]:
+        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+        flow = _smooth_flow(rng, frames, n_cams)
+        obs = Observer(vol, theta, conf, cfg, runtime, flow=flow)
+        n = 400
+        lo = vol.grid.origin + vol.grid.voxel_size
+        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
+        P = rng.uniform(lo, hi, (n, 3))
+        fr = rng.integers(0, frames, n)
+        o, used, rows = obs.observe(P, fr, rng.normal(size=(n, 3)))
+        M, b = _quadratic(rows, cfg.flow_ridge)
+        pyr = _pyramids(theta, conf)
+        flows = flow.astype(np.float64)
+        checked = unseen = 0
+        for i in range(n):
+            ref = flow_reference(vol, pyr, flows, cams, P[i], fr[i]) if fr[i] > 0 else None
+            if ref is None:
+                assert np.all(rows[i] == 0), (seed, i)
+                unseen += fr[i] > 0
+                continue
+            Mr, br = ref
+            assert np.allclose(M[i], Mr, atol=2e-4), (seed, i, M[i], Mr)
+            assert np.allclose(b[i], br, atol=1e-3 * np.abs(br).max() + 1e-7), (seed, i, b[i], br)
+            checked += 1
+        assert checked > 100 and unseen > 5, (checked, unseen)
+
+
+def test_flow_rows_recover_a_known_motion(runtime):
+    """Every camera's flow is the image motion of a point moved by T: the rows' least-squares
+    motion D = X_0 - X_1 is -T, though each camera sees only the part across its line."""
+    rng, cams, vol, theta, conf = _problem(8, 6, 2)
+    P = vol.grid.centres(np.array([[6, 7, 5]]))[0]
+    T = np.array([4e-3, -2.5e-3, 3e-3])
+    flow = np.zeros((2, 6, 72, 96, 2), np.float16)
+    for j, c in enumerate(cams):
+        flow[1, j] = c.project((P - T)[None])[0] - c.project(P[None])[0]
+    conf[:] = 1.0
+    vol.vis_bits[:] = 0b111111
+    obs = Observer(vol, theta, conf, GrowthConfig(flow_ridge=1e-7), runtime, flow=flow)
+    _, used, rows = obs.observe(P[None], np.ones(1, int), np.array([[0, 0, 1.0]]))
+    assert used[0] == 6
+    R, t = rows[0, :, :3].astype(np.float64), rows[0, :, 3].astype(np.float64)
+    D = np.linalg.lstsq(R, t, rcond=None)[0]
+    assert np.linalg.norm(D + T) < 0.03 * np.linalg.norm(T), (D, T)

@@ -59,6 +59,16 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     assert m["jitter_mm"] <= 3 * m["jitter_truth_mm"], m
 
 
+def test_batches_do_not_change_the_result(result):
+    """growth.batch_size splits each segment's launches; every hair is its own problem, so
+    any batch size gives the same strands, bit for bit."""
+    cap, s = result
+    cfg = hairocl.Config().with_overrides(FAST + ["growth.batch_size=37"])
+    b = hairocl.reconstruct(cap, cfg, "portable", progress=False)
+    assert len(s) > 100 and np.array_equal(b.root_index, s.root_index)
+    assert np.array_equal(b.positions, s.positions, equal_nan=True)
+
+
 def test_roots_stay_on_the_scalp_in_every_frame(result):
     _, s = result
     assert np.allclose(s.positions[:, :, 0], s.positions[:, :1, 0])
