@@ -13,6 +13,12 @@ same of growth's E_F rows themselves: at true points of frames k, how far the tr
 back a frame, D = T_{k-1} - T_k, is from what the rows ask (|R D - t|), against what they
 ask of a point that stood still (|t|) and the true motion's own size in their metric
 (|R D|), split by whether a camera sees the point (millimetres).
+
+``--write-ideal OUT [--set OVERRIDES]`` writes the ground truth's own backward image motion
+(each pixel: the motion of the nearest true point a camera sees there, holes filled from
+the nearest such pixel) as OUT/stages/flow.npz, stamped so that ``hairocl reconstruct
+CAPTURE OUT --set growth.alpha5=…`` (with the same overrides) uses it instead of computing
+DIS flow: E_F with flow as good as it gets, the control for E_F's measurements.
 """
 
 from __future__ import annotations
@@ -97,6 +103,42 @@ def rows_check(cap, out, frames: list[int], sample: int = 20000) -> list[dict]:
     return recs
 
 
+def write_ideal(cap, out, overrides: list[str]) -> str:
+    """The truth's backward image motion as OUT/stages/flow.npz; returns its path."""
+    import hashlib
+
+    from scipy.ndimage import distance_transform_edt
+
+    import hairocl
+    from hairocl.accuracy import seen_by_masks, seen_by_views
+    from hairocl.flow import flow_key
+    from hairocl.resume import ResultFolder, stage_hashes
+    cfg = hairocl.Config().with_overrides(overrides)
+    G = cap.groundtruth()["positions"].astype(np.float64)
+    H = max(c.height for c in cap.cameras)
+    W = max(c.width for c in cap.cameras)
+    flow = np.zeros((cap.n_frames, cap.n_cameras, H, W, 2), np.float16)
+    for k in range(1, cap.n_frames):
+        si, pi = np.nonzero(np.isfinite(G[:, k, :, 0]) & np.isfinite(G[:, k - 1, :, 0]))
+        X, Xm = G[si, k, pi], G[si, k - 1, pi]
+        vis = seen_by_views(cap, X, k, seen_by_masks(cap, X, k))
+        for j, c in enumerate(cap.cameras):
+            uv, z = c.project(X[vis[:, j]], return_depth=True)
+            motion = c.project(Xm[vis[:, j]]) - uv
+            px = np.clip(np.rint(uv).astype(int), 0, [c.width - 1, c.height - 1])
+            order = np.argsort(-z)                       # the nearest is written last
+            img = np.full((H, W, 2), np.nan)
+            img[px[order, 1], px[order, 0]] = motion[order]
+            empty = np.isnan(img[..., 0])
+            if (~empty).any():
+                _, (iy, ix) = distance_transform_edt(empty, return_indices=True)
+                img = img[iy, ix]
+            flow[k, j] = np.nan_to_num(img)
+    key = hashlib.sha256(flow_key(cfg.growth).encode()).hexdigest()[:16]
+    folder = ResultFolder(out, cap)
+    return str(folder.save("flow", f"{stage_hashes(cap, cfg)['maps']}:{key}", {"flow": flow}))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.flow")
     ap.add_argument("capture")
@@ -104,11 +146,18 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", default="5,12,20", help="frames k (flow from k to k+1)")
     ap.add_argument("--rows", metavar="OUT", help="check growth's E_F rows in this result "
                     "folder instead (flow from k back to k - 1)")
+    ap.add_argument("--write-ideal", metavar="OUT", help="write the truth's image motion as "
+                    "OUT's flow stage instead")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="with --write-ideal: the overrides the run will use")
     a = ap.parse_args(argv)
     import hairocl
     cap = hairocl.load_capture(a.capture)
     if cap.groundtruth() is None:
         ap.error(f"{a.capture}: no groundtruth/strands.npz")
+    if a.write_ideal:
+        print(write_ideal(cap, a.write_ideal, a.set))
+        return 0
     frames = [int(f) for f in a.frames.split(",")]
     if a.rows:
         if any(not 1 <= f < cap.n_frames for f in frames):
