@@ -62,6 +62,7 @@ class SegmentStep:
         if not cfg.a2 > cfg.a1 or not cfg.b2 > cfg.b1:
             raise ValueError("growth ramps need a2 > a1 and b2 > b1")
         self.frames = int(frames)
+        self.flow_term = cfg.alpha5 > 0 and self.frames > 1   # E_F ties frames k - 1 and k
         defines = {"NCAM": max(1, len(volume.cameras)), "VIS_T": "uchar", "DEGENERACY": 0.0,
                    "LEVELS": 1, "NF": self.frames, "DIST_PAPER": int(cfg.distance == "paper"),
                    "ALPHA1": float(cfg.alpha1), "ALPHA2": float(cfg.alpha2),
@@ -71,7 +72,7 @@ class SegmentStep:
                    "RB2": float(cfg.b2), "WMIN": float(cfg.w_min), "WSCALE": float(cfg.w_scale),
                    "MAXIT": int(cfg.max_iterations), "TOL": float(cfg.tolerance),
                    "LAMBDA0": float(cfg.damping), "ALPHA5": float(cfg.alpha5),
-                   "FLOW_TERM": int(cfg.alpha5 > 0)}
+                   "FLOW_TERM": int(self.flow_term)}
         self.k_step = self.rt.kernel("grow", "grow_step", defines)
         self.k_lin = self.rt.kernel("grow", "grow_linearize", defines)
         self.grid = _grid(volume)
@@ -85,8 +86,10 @@ class SegmentStep:
         obs = _f4(o)
         obs[..., 3] = np.asarray(has_o, np.float32)
         rt = self.rt
-        if flow is None or not self.cfg.alpha5 > 0:
+        if not self.flow_term:
             rows = np.zeros((1, 4), np.float32)
+        elif flow is None:     # no camera saw any tip: zero rows, no term
+            rows = np.zeros((max(1, H) * self.frames * 3, 4), np.float32)
         else:
             rows = np.ascontiguousarray(np.asarray(flow, np.float32).reshape(H * self.frames * 3, 4))
         return (rt.to_device(_f4(P), "tips"), rt.to_device(_f4(previous), "previous"),

@@ -1,4 +1,5 @@
-"""NumPy float64 reference of Eq. 1-2: visibility, disk averages, planes, eigenvector."""
+"""NumPy float64 reference of Eq. 1-2 (visibility, disk averages, planes, eigenvector) and
+of the position term's flow rows."""
 
 from __future__ import annotations
 
@@ -13,14 +14,7 @@ def pyr_disk(levels: list[np.ndarray], u: float, v: float, rho: float) -> np.nda
     f = L - l0
 
     def bil(lv, s):
-        h, w = lv.shape[:2]
-        x = np.clip((u + 0.5) * s - 0.5, 0, w - 1)
-        y = np.clip((v + 0.5) * s - 0.5, 0, h - 1)
-        x0, y0 = min(int(np.floor(x)), w - 1), min(int(np.floor(y)), h - 1)
-        x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
-        fx, fy = x - x0, y - y0
-        return ((lv[y0, x0] * (1 - fx) + lv[y0, x1] * fx) * (1 - fy)
-                + (lv[y1, x0] * (1 - fx) + lv[y1, x1] * fx) * fy)
+        return bilinear(lv, (u + 0.5) * s - 0.5, (v + 0.5) * s - 0.5)
 
     return bil(levels[l0], 2.0 ** -l0) * (1 - f) + bil(levels[l1], 2.0 ** -l1) * f
 
@@ -34,12 +28,11 @@ def plane_normal(cam, uv: np.ndarray, theta: float, step: float = 0.25) -> np.nd
     return n / np.linalg.norm(n)
 
 
-def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
-    """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels."""
+def seeing_cameras(volume, pyramids, cams, P, frame):
+    """Eq. 1's cameras at P: (camera, pixel, weight, line angle) for each whose visibility
+    bit is set, that images P, and whose disk average has a direction."""
     vis = volume.visible(P[None], frame)[0]
     rho = abs(float(volume.ld(P[None], frame)[0]))
-    M = np.zeros((3, 3))
-    used = 0
     for j, c in enumerate(cams):
         if not vis[j]:
             continue
@@ -49,9 +42,16 @@ def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
             continue
         a = pyr_disk(pyramids[frame][j], uv[0], uv[1], max(rho * c.K[0, 0] / z, 1.0))
         w = np.hypot(a[0], a[1])
-        if not w > 0:
-            continue
-        n = plane_normal(c, uv, 0.5 * np.arctan2(a[1], a[0]))
+        if w > 0:
+            yield j, c, uv, w, 0.5 * np.arctan2(a[1], a[0])
+
+
+def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
+    """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels."""
+    M = np.zeros((3, 3))
+    used = 0
+    for _, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame):
+        n = plane_normal(c, uv, theta)
         M += w * np.outer(n, n)
         used += 1
     if used < 2 or np.trace(M) <= 0:
@@ -80,21 +80,8 @@ def flow_reference(volume, pyramids, flows, cams, P, frame, step: float = 1e-5):
     and b, so that sum_j w_j (n_j . D - s_j)^2 / sum w = D^T M D - 2 b . D + const, with
     s_j camera j's backward flow across its line over the pixels per metre that moving
     along n_j gives (central differences of the projection); flows[k][j] = [H, W, 2]."""
-    vis = volume.visible(P[None], frame)[0]
-    rho = abs(float(volume.ld(P[None], frame)[0]))
     M, b, wsum = np.zeros((3, 3)), np.zeros(3), 0.0
-    for j, c in enumerate(cams):
-        if not vis[j]:
-            continue
-        uv, z = c.project(P[None], return_depth=True)
-        uv, z = uv[0], z[0]
-        if not (z > 1e-9 and c.in_image(uv[None])[0]):
-            continue
-        a = pyr_disk(pyramids[frame][j], uv[0], uv[1], max(rho * c.K[0, 0] / z, 1.0))
-        w = np.hypot(a[0], a[1])
-        if not w > 0:
-            continue
-        theta = 0.5 * np.arctan2(a[1], a[0])
+    for j, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame):
         n = plane_normal(c, uv, theta)
         e = np.array([-np.sin(theta), np.cos(theta)])
         du = (c.project((P + step * n)[None])[0] - c.project((P - step * n)[None])[0]) / (2 * step)

@@ -138,3 +138,16 @@ def test_initial_directions_follow_eq9():
     init = initial_directions(o, has, prev)
     assert np.allclose(init[0, 0], prev[0, 0]) and np.allclose(init[0, 1], o[0, 1])
     assert np.allclose(init[0, 2], o[0, 1])   # carried from k - 1
+
+
+@pytest.mark.parametrize("F", [1, 3])
+def test_flow_term_without_rows_adds_nothing(runtime, F):
+    """E_F on with no rows (a static capture, or no camera saw any tip): the step is the
+    step without it (and reads no rows it was not given)."""
+    rng = np.random.default_rng(40 + F)
+    vol = _fields(rng, F)
+    P, prev, o, has_o, grown, segment = _problem(rng, 16, F)
+    d0, E0, _ = SegmentStep(vol, F, GrowthConfig(), runtime)(P, prev, o, has_o, grown, segment)
+    d1, E1, _ = SegmentStep(vol, F, GrowthConfig(alpha5=0.5), runtime)(P, prev, o, has_o, grown,
+                                                                       segment, flow=None)
+    assert np.allclose(d0, d1, atol=1e-6) and np.allclose(E0, E1, rtol=1e-5, atol=1e-7)
