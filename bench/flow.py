@@ -105,13 +105,11 @@ def rows_check(cap, out, frames: list[int], sample: int = 20000) -> list[dict]:
 
 def write_ideal(cap, out, overrides: list[str]) -> str:
     """The truth's backward image motion as OUT/stages/flow.npz; returns its path."""
-    import hashlib
-
     from scipy.ndimage import distance_transform_edt
 
     import hairocl
     from hairocl.accuracy import seen_by_masks, seen_by_views
-    from hairocl.flow import flow_key
+    from hairocl.flow import flow_stamp
     from hairocl.resume import ResultFolder, stage_hashes
     cfg = hairocl.Config().with_overrides(overrides)
     G = cap.groundtruth()["positions"].astype(np.float64)
@@ -134,9 +132,8 @@ def write_ideal(cap, out, overrides: list[str]) -> str:
                 _, (iy, ix) = distance_transform_edt(empty, return_indices=True)
                 img = img[iy, ix]
             flow[k, j] = np.nan_to_num(img)
-    key = hashlib.sha256(flow_key(cfg.growth).encode()).hexdigest()[:16]
-    folder = ResultFolder(out, cap)
-    return str(folder.save("flow", f"{stage_hashes(cap, cfg)['maps']}:{key}", {"flow": flow}))
+    stamp = flow_stamp(stage_hashes(cap, cfg)["maps"], cfg.growth)
+    return str(ResultFolder(out, cap).save("flow", stamp, {"flow": flow}))
 
 
 def main(argv=None) -> int:

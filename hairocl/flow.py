@@ -9,6 +9,7 @@ tip is in frame k); frame 0 has none.
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -20,9 +21,19 @@ from .io import to_gray_float
 PRESETS = ("ultrafast", "fast", "medium")
 
 
+def uses_flow(cfg: GrowthConfig, frames: int) -> bool:
+    """Whether growth has E_F: its weight is on and there are two frames for it to tie."""
+    return cfg.alpha5 > 0 and frames > 1
+
+
 def flow_key(cfg: GrowthConfig) -> str:
     """What the flow arrays depend on besides the images (stored beside them)."""
     return json.dumps({"method": "dis", "preset": cfg.flow_preset, "direction": "backward"})
+
+
+def flow_stamp(maps_hash: str, cfg: GrowthConfig) -> str:
+    """The stamp of OUT/stages/flow.npz: the maps' hash (capture, code) and the flow settings."""
+    return f"{maps_hash}:{hashlib.sha256(flow_key(cfg).encode()).hexdigest()[:16]}"
 
 
 def _gray8(image: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ import pyopencl as cl
 
 from .config import GrowthConfig
 from .device import Runtime, get_runtime
+from .flow import uses_flow
 from .observe import GRID_T
 from .volume import Volume
 
@@ -62,7 +63,7 @@ class SegmentStep:
         if not cfg.a2 > cfg.a1 or not cfg.b2 > cfg.b1:
             raise ValueError("growth ramps need a2 > a1 and b2 > b1")
         self.frames = int(frames)
-        self.flow_term = cfg.alpha5 > 0 and self.frames > 1   # E_F ties frames k - 1 and k
+        self.flow_term = uses_flow(cfg, self.frames)
         defines = {"NCAM": max(1, len(volume.cameras)), "VIS_T": "uchar", "DEGENERACY": 0.0,
                    "LEVELS": 1, "NF": self.frames, "DIST_PAPER": int(cfg.distance == "paper"),
                    "ALPHA1": float(cfg.alpha1), "ALPHA2": float(cfg.alpha2),

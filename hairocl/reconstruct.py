@@ -118,16 +118,13 @@ def flow_stage(capture: Capture, config: Config, folder, hashes: dict, t: dict,
                progress: bool = False, log=lambda m: None) -> np.ndarray | None:
     """Backward optical flow for E_F (only when growth.alpha5 > 0 and there are frames to
     tie), kept as OUT/stages/flow.npz beside the maps it goes with."""
-    import hashlib
-
-    from .flow import backward_flow, flow_key
-    if not (config.growth.alpha5 > 0 and capture.n_frames > 1):
+    from .flow import backward_flow, flow_stamp, uses_flow
+    if not uses_flow(config.growth, capture.n_frames):
         return None
     t0 = time.perf_counter()
     stamp = None
     if folder is not None:
-        key = hashlib.sha256(flow_key(config.growth).encode()).hexdigest()[:16]
-        stamp = f"{hashes.get('maps', '')}:{key}"
+        stamp = flow_stamp(hashes.get("maps", ""), config.growth)
         a = folder.load("flow", stamp)
         if a is not None:
             log(f"flow: reusing {folder.path('flow')}")

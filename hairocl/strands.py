@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Config, GrowthConfig, NoiseConfig
+from .flow import uses_flow
 from .growth import SegmentStep
 from .io import atomic_write_text, save_npz
 from .observe import Observer
@@ -227,11 +228,11 @@ def growth_machinery(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
     optical flow (hairocl.flow), needed when growth.alpha5 > 0 (the position term E_F)."""
     cfg = (config or Config()).growth
     F = volume.occupancy.shape[0]
-    if cfg.alpha5 > 0 and flow is None and F > 1:
+    if uses_flow(cfg, F) and flow is None:
         raise ValueError("growth.alpha5 > 0 (the position term E_F) needs the capture's optical "
                          "flow: pass flow=hairocl.flow.backward_flow(capture, config.growth)")
-    use = flow if cfg.alpha5 > 0 and F > 1 else None
-    return (Observer(volume, theta, confidence, cfg, device, flow=use),
+    return (Observer(volume, theta, confidence, cfg, device,
+                     flow=flow if uses_flow(cfg, F) else None),
             SegmentStep(volume, F, cfg, device))
 
 
