@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.presets import preset_capture
+
 STAGES = ("orientation", "volume", "growth", "reconstruct", "scale")
 ALL = ("orientation", "volume", "growth")   # what `all` runs; reconstruct and scale take minutes
 
@@ -249,21 +251,6 @@ def bench_growth(size: str, device) -> list[dict]:
              "ours": H * F / t_ours, "peer": F / t_peer, "peer_name": "scipy least_squares lm",
              "ratio": (H * F / t_ours) / (F / t_peer), "device": step.rt.name,
              "params": params | {"spread_s": spread}}]
-
-
-def preset_capture(size: str, work: Path, frames: int | None = None, **spec) -> Path:
-    """The preset's synthetic capture under work/ (made once, reused by later runs); spec
-    overrides SynthSpec fields (named in the folder's name)."""
-    import hairocl
-    spec = {k: v for k, v in spec.items() if v is not None}
-    name = (f"{size}-f{frames}" if frames else size) + "".join(
-        f"-{k.replace('_', '')}{v:g}" for k, v in sorted(spec.items()))
-    path = work / name
-    if not (path / "capture.toml").is_file():
-        t0 = time.perf_counter()
-        hairocl.synth.make_capture(path, size, frames=frames, **spec)
-        print(f"synth {name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return path
 
 
 def bench_reconstruct(size: str, device, work: Path) -> list[dict]:

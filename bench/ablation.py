@@ -73,7 +73,7 @@ def main(argv=None) -> int:
                     "share of their own phase (SynthSpec.strand_phase; 0 = one coherent wave)")
     a = ap.parse_args(argv)
     import hairocl
-    from bench.__main__ import preset_capture
+    from bench.presets import preset_capture
     a.work.mkdir(parents=True, exist_ok=True)
     cap_path = preset_capture(a.size, a.work, frames=a.capture_frames, strand_phase=a.strand_phase)
     cap = hairocl.load_capture(cap_path)

@@ -35,19 +35,35 @@ def _gray(img: np.ndarray) -> np.ndarray:
     return np.clip(to_gray_float(img) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
+def _true_points(cap, G: np.ndarray, k: int, other: int, next_point: bool = False,
+                 sample: int = 0, rng=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The true points of frame k that frame `other` also has (and, with next_point, that
+    have a next point along the strand): strand and point indices [N], optionally a random
+    sample of them, and which cameras see each in frame k (bool [N, C])."""
+    from hairocl.accuracy import seen_by_views
+    ok = np.isfinite(G[:, k, :, 0]) & np.isfinite(G[:, other, :, 0])
+    if next_point:
+        ok[:, :-1] &= np.isfinite(G[:, k, 1:, 0])
+        ok[:, -1] = False
+    si, pi = np.nonzero(ok)
+    if sample and len(si) > sample:
+        pick = rng.choice(len(si), sample, replace=False)
+        si, pi = si[pick], pi[pick]
+    return si, pi, seen_by_views(cap, G[si, k, pi], k)
+
+
 def flow_check(cap, camera: int, frames: list[int]) -> dict:
     """Mean true image motion and DIS flow error (px per frame), whole and across strands."""
     import cv2
-    from hairocl.accuracy import seen_by_masks, seen_by_views
     G = cap.groundtruth()["positions"].astype(np.float64)
     cam = cap.cameras[camera]
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     rows = {"motion_px": [], "flow_error_px": [], "across_motion_px": [], "across_error_px": []}
     for k in frames:
         flow = dis.calc(_gray(cap.image(camera, k)), _gray(cap.image(camera, k + 1)), None)
-        si, pi = np.nonzero(np.isfinite(G[:, k, :-1, 0]) & np.isfinite(G[:, k, 1:, 0]))
+        si, pi, vis = _true_points(cap, G, k, k + 1, next_point=True)
         P0, P1, T = G[si, k, pi], G[si, k + 1, pi], G[si, k, pi + 1]
-        vis = seen_by_views(cap, P0, k, seen_by_masks(cap, P0, k))[:, camera]
+        vis = vis[:, camera]
         uv0, uv1, uvt = cam.project(P0[vis]), cam.project(P1[vis]), cam.project(T[vis])
         h, w = flow.shape[:2]
         x = np.clip(np.round(uv0[:, 0]).astype(int), 0, w - 1)
@@ -67,7 +83,6 @@ def rows_check(cap, out, frames: list[int], sample: int = 20000) -> list[dict]:
     """E_F's rows at true points (see the module note): one record per frame and visibility."""
     from pathlib import Path
 
-    from hairocl.accuracy import seen_by_masks, seen_by_views
     from hairocl.config import Config
     from hairocl.observe import Observer
     from hairocl.volume import Volume
@@ -85,11 +100,10 @@ def rows_check(cap, out, frames: list[int], sample: int = 20000) -> list[dict]:
     rng = np.random.default_rng(0)
     recs = []
     for k in frames:
-        si, pi = np.nonzero(np.isfinite(G[:, k, :, 0]) & np.isfinite(G[:, k - 1, :, 0]))
-        pick = rng.choice(len(si), min(sample, len(si)), replace=False)
-        X, Xm = G[si[pick], k, pi[pick]], G[si[pick], k - 1, pi[pick]]
+        si, pi, seen = _true_points(cap, G, k, k - 1, sample=sample, rng=rng)
+        X, Xm = G[si, k, pi], G[si, k - 1, pi]
         _, used, rows = obs.observe(X, np.full(len(X), k), np.tile([0, 0, 1.0], (len(X), 1)))
-        seen = seen_by_views(cap, X, k, seen_by_masks(cap, X, k)).any(axis=1)
+        seen = seen.any(axis=1)
         R, t = rows[:, :, :3].astype(np.float64), rows[:, :, 3].astype(np.float64)
         RD = np.einsum("nij,nj->ni", R, Xm - X)
         for name, sel in (("seen", (used > 0) & seen), ("hidden", (used > 0) & ~seen)):
@@ -108,7 +122,6 @@ def write_ideal(cap, out, overrides: list[str]) -> str:
     from scipy.ndimage import distance_transform_edt
 
     import hairocl
-    from hairocl.accuracy import seen_by_masks, seen_by_views
     from hairocl.flow import flow_stamp
     from hairocl.resume import ResultFolder, stage_hashes
     cfg = hairocl.Config().with_overrides(overrides)
@@ -117,9 +130,8 @@ def write_ideal(cap, out, overrides: list[str]) -> str:
     W = max(c.width for c in cap.cameras)
     flow = np.zeros((cap.n_frames, cap.n_cameras, H, W, 2), np.float16)
     for k in range(1, cap.n_frames):
-        si, pi = np.nonzero(np.isfinite(G[:, k, :, 0]) & np.isfinite(G[:, k - 1, :, 0]))
+        si, pi, vis = _true_points(cap, G, k, k - 1)
         X, Xm = G[si, k, pi], G[si, k - 1, pi]
-        vis = seen_by_views(cap, X, k, seen_by_masks(cap, X, k))
         for j, c in enumerate(cap.cameras):
             uv, z = c.project(X[vis[:, j]], return_depth=True)
             motion = c.project(Xm[vis[:, j]]) - uv

@@ -48,28 +48,43 @@ def true_orientation(capture: Capture, j: int, k: int) -> np.ndarray:
     return out.reshape(cam.height, cam.width)
 
 
+def _view(cam, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a camera sees points: in front of it and in its image (ok [P]), on which pixel
+    (flat index [P], clipped to the image) and at what depth (z [P])."""
+    uv, z = cam.project(points, return_depth=True)
+    ok = (z > 0) & cam.in_image(uv)
+    uv = np.clip(np.nan_to_num(uv), -1, max(cam.width, cam.height))  # no overflowing cast
+    px = np.rint(uv).astype(np.int64)
+    flat = (np.clip(px[:, 1], 0, cam.height - 1) * cam.width
+            + np.clip(px[:, 0], 0, cam.width - 1))
+    return ok, flat, z
+
+
+def _in_mask(capture: Capture, j: int, k: int, points: np.ndarray, ok: np.ndarray,
+             flat: np.ndarray) -> np.ndarray:
+    """bool [P]: seen by camera j (ok), not hidden by the scalp mesh, on a hair pixel of its
+    frame-k labels."""
+    c = capture.cameras[j]
+    ok = ok.copy()
+    d = c.center - points
+    dist = np.linalg.norm(d, axis=1)
+    d /= dist[:, None]
+    idx = np.nonzero(ok)[0]
+    if len(idx):
+        locs, rays, _ = capture.scalp.ray.intersects_location(
+            points[idx] + d[idx] * 1e-4, d[idx], multiple_hits=False)
+        if len(rays):
+            hidden = np.linalg.norm(locs - points[idx][rays], axis=1) < dist[idx][rays]
+            ok[idx[rays[hidden]]] = False
+    return ok & (capture.mask(j, k).reshape(-1)[flat] == 2)
+
+
 def seen_by_masks(capture: Capture, points: np.ndarray, k: int) -> np.ndarray:
     """bool [P, C]: in the camera's view, not hidden by the scalp mesh, on a hair pixel of
     that camera's frame-k labels (the capture's masks)."""
     out = np.zeros((len(points), capture.n_cameras), bool)
     for j, c in enumerate(capture.cameras):
-        uv, z = c.project(points, return_depth=True)
-        ok = (z > 0) & c.in_image(uv)
-        d = c.center - points
-        dist = np.linalg.norm(d, axis=1)
-        d /= dist[:, None]
-        idx = np.nonzero(ok)[0]
-        if len(idx):
-            locs, rays, _ = capture.scalp.ray.intersects_location(
-                points[idx] + d[idx] * 1e-4, d[idx], multiple_hits=False)
-            if len(rays):
-                hidden = np.linalg.norm(locs - points[idx][rays], axis=1) < dist[idx][rays]
-                ok[idx[rays[hidden]]] = False
-        m = capture.mask(j, k)
-        px = np.rint(np.nan_to_num(uv)).astype(np.int64)
-        px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
-        px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
-        out[:, j] = ok & (m[px[:, 1], px[:, 0]] == 2)
+        out[:, j] = _in_mask(capture, j, k, points, *_view(c, points)[:2])
     return out
 
 
@@ -78,20 +93,17 @@ HAIR_DEPTH_TOL = 3e-3   # m: a true point within this of the nearest hair along 
 
 def seen_by_views(capture: Capture, points: np.ndarray, k: int,
                   masks: np.ndarray | None = None, tol: float = HAIR_DEPTH_TOL) -> np.ndarray:
-    """bool [P, C]: seen_by_masks, and not behind other hair: within tol of the nearest of
-    the points (the true hair of frame k, densely sampled) that fall on the same pixel.
-    A hair mask says where hair is; this says which hair a camera sees."""
-    seen = seen_by_masks(capture, points, k) if masks is None else masks.copy()
+    """bool [P, C]: seen_by_masks (or the given masks), and not behind other hair: within tol
+    of the nearest of the points (the true hair of frame k, densely sampled) that fall on the
+    same pixel. A hair mask says where hair is; this says which hair a camera sees."""
+    seen = np.zeros((len(points), capture.n_cameras), bool)
     for j, c in enumerate(capture.cameras):
-        uv, z = c.project(points, return_depth=True)
-        ok = (z > 0) & c.in_image(uv)
-        px = np.rint(np.nan_to_num(uv[ok])).astype(np.int64)
-        flat = np.clip(px[:, 1], 0, c.height - 1) * c.width + np.clip(px[:, 0], 0, c.width - 1)
+        ok, flat, z = _view(c, points)
         front = np.full(c.height * c.width, np.inf)
-        np.minimum.at(front, flat, z[ok])
-        vis = np.zeros(len(points), bool)
-        vis[ok] = z[ok] <= front[flat] + tol
-        seen[:, j] &= vis
+        np.minimum.at(front, flat[ok], z[ok])
+        vis = ok & (z <= front[flat] + tol)
+        seen[:, j] = vis & (_in_mask(capture, j, k, points, ok, flat) if masks is None
+                            else masks[:, j])
     return seen
 
 

@@ -13,7 +13,7 @@ import pyopencl as cl
 from .config import GrowthConfig
 from .device import Runtime, get_runtime
 from .flow import uses_flow
-from .observe import GRID_T
+from .observe import grid_record
 from .volume import Volume
 
 NROW = 17  # residual rows per frame (kernels/grow.cl)
@@ -35,14 +35,6 @@ def initial_directions(o: np.ndarray, has_o: np.ndarray, previous: np.ndarray) -
         fallback = out[:, k - 1] if k > 0 else previous[:, k]
         out[:, k] = np.where(has_o[:, k, None], o[:, k], fallback)
     return out
-
-
-def _grid(volume: Volume) -> np.ndarray:
-    g = np.zeros((), GRID_T)
-    g["ox"], g["oy"], g["oz"] = volume.grid.origin
-    g["voxel"] = volume.grid.voxel_size
-    g["nx"], g["ny"], g["nz"] = volume.grid.shape
-    return g
 
 
 def _f4(a: np.ndarray) -> np.ndarray:
@@ -76,7 +68,7 @@ class SegmentStep:
                    "FLOW_TERM": int(self.flow_term)}
         self.k_step = self.rt.kernel("grow", "grow_step", defines)
         self.k_lin = self.rt.kernel("grow", "grow_linearize", defines)
-        self.grid = _grid(volume)
+        self.grid = grid_record(volume)
         self.d_ld = self.rt.to_device(volume.ld_field.astype(np.float16), "ld")
         self.d_lh = self.rt.to_device(volume.lh_field.astype(np.float32), "lh")
         ids = np.arange(self.frames) if frame_ids is None else np.asarray(frame_ids)

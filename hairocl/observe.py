@@ -24,6 +24,15 @@ GRID_T = np.dtype([("ox", np.float32), ("oy", np.float32), ("oz", np.float32),
                    ("nz", np.int32), ("pad", np.int32)])
 
 
+def grid_record(volume: Volume) -> np.ndarray:
+    """The volume's grid as the kernels' grid_t record (common.h)."""
+    g = np.zeros((), GRID_T)
+    g["ox"], g["oy"], g["oz"] = volume.grid.origin
+    g["voxel"] = volume.grid.voxel_size
+    g["nx"], g["ny"], g["nz"] = volume.grid.shape
+    return g
+
+
 def pyramid_cells(theta: np.ndarray, confidence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All images' pyramids as one float4 cell array and per-image level records.
 
@@ -67,11 +76,7 @@ class Observer:
         F, C, H, W = theta.shape
         cells, info = pyramid_cells(theta.reshape(F * C, H, W), confidence.reshape(F * C, H, W))
         self.levels = info.shape[1]
-        g = np.zeros((), GRID_T)
-        g["ox"], g["oy"], g["oz"] = volume.grid.origin
-        g["voxel"] = volume.grid.voxel_size
-        g["nx"], g["ny"], g["nz"] = volume.grid.shape
-        self.grid = g
+        self.grid = grid_record(volume)
         rt = self.rt
         defines = {"NCAM": C, "VIS_T": VIS_TYPES[volume.vis_bits.dtype],
                    "DEGENERACY": float(cfg.degeneracy), "LEVELS": self.levels}

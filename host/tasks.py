@@ -45,12 +45,36 @@ def chunk_name(lo: int, hi: int) -> str:
     return f"growth.{lo}-{hi}"
 
 
+_LAST: dict = {}     # the prepared stages of this worker's last grow task, and their key
+
+
+def _prepared(capture, config, folder: ResultFolder, hashes: dict) -> tuple:
+    """A prepared capture's maps, volume, roots and flow from its result folder, kept for the
+    worker's next grow task of the same capture (a worker often takes several ranges)."""
+    key = (str(folder.out.resolve()), tuple(sorted(hashes.items())))
+    if _LAST.get("key") == key:
+        return _LAST["arrays"]
+    _LAST.clear()                            # free the last capture's before loading
+    a = {name: folder.load(name, hashes[name]) for name in ("maps", "volume", "roots")}
+    missing = [name for name, v in a.items() if v is None]
+    if missing:
+        raise RuntimeError(f"{folder.path(missing[0])}: missing or stale (the capture "
+                           f"or its parameters changed since it was prepared)")
+    arrays = (a["maps"]["theta"], a["maps"]["confidence"], a["maps"]["labels"],
+              Volume.from_arrays(a["volume"], capture.cameras), Roots(**a["roots"]),
+              flow_stage(capture, config, folder, hashes, {}))
+    _LAST.update(key=key, arrays=arrays)
+    return arrays
+
+
 def execute(task: Task, rt, shared: dict | None = None) -> dict:
     """Run one task on runtime rt; shared (Ray) holds a prepared capture's arrays."""
     job = task.job
     config = job.config()
     capture = load_capture(job.path)
     t0 = time.perf_counter()
+    if task.kind != "grow":
+        _LAST.clear()      # never hold one capture's arrays while working on another
     if task.kind == "whole":
         s = reconstruct(capture, config, rt, progress=False, out=job.out)
         return {"hairs": len(s), "seconds": time.perf_counter() - t0,
@@ -77,22 +101,13 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
             theta, conf, labels = shared["theta"], shared["confidence"], shared["labels"]
             volume = Volume.from_arrays(shared["volume"], capture.cameras)
             r = Roots(**shared["roots"])
+            flow = shared.get("flow")
         else:
-            a = {name: folder.load(name, hashes[name]) for name in ("maps", "volume", "roots")}
-            missing = [name for name, v in a.items() if v is None]
-            if missing:
-                raise RuntimeError(f"{folder.path(missing[0])}: missing or stale (the capture "
-                                   f"or its parameters changed since it was prepared)")
-            theta, conf = a["maps"]["theta"], a["maps"]["confidence"]
-            labels = a["maps"]["labels"]
-            volume = Volume.from_arrays(a["volume"], capture.cameras)
-            r = Roots(**a["roots"])
+            theta, conf, labels, volume, r, flow = _prepared(capture, config, folder, hashes)
         stamp = hashes["growth"] + f":{task.lo}-{task.hi}"
         name = chunk_name(task.lo, task.hi)
         a = folder.load(name, stamp)
         if a is None:
-            flow = shared.get("flow") if shared is not None else \
-                flow_stage(capture, config, folder, hashes, {})
             pos, count = grow_stage(volume, r.take(slice(task.lo, task.hi)), theta, conf,
                                     config, rt, folder, stamp, name=name + ".partial",
                                     labels=labels, flow=flow)

@@ -149,3 +149,28 @@ def test_ray_local_cluster_matches_single_runs(captures, tmp_path):
     assert [o.status for o in out] == ["done", "done"], summary_table(out)
     for i in range(2):
         _same(tmp_path / "out" / f"cap{i}", refs[i])
+
+
+def test_one_workers_ranges_load_the_prepared_stages_once(captures, tmp_path, monkeypatch):
+    """A worker that takes several ranges of one capture reads maps, volume, roots and flow
+    from disk once, and the merged strands still match a single run."""
+    from hairocl.device import get_runtime
+    from hairocl.resume import ResultFolder
+    from host import tasks
+    from host.manifest import Job
+    root, refs = captures
+    job = Job(0, root / "cap0", tmp_path / "out", overrides=dict(SET), spread=True)
+    rt = get_runtime("portable")
+    info = tasks.execute(tasks.Task(0, job, "prepare"), rt)
+    loads: list[str] = []
+    real = ResultFolder.load
+    monkeypatch.setattr(ResultFolder, "load",
+                        lambda self, stage, stamp: loads.append(stage) or real(self, stage, stamp))
+    ranges = tasks.split(info["roots"], 3)
+    for i, (lo, hi) in enumerate(ranges):
+        tasks.execute(tasks.Task(1 + i, job, "grow", lo, hi), rt)
+    assert loads.count("maps") == 1 and loads.count("flow") == 1, loads
+    tasks.merge(job, ranges, ["portable"])
+    _same(tmp_path / "out", refs[0])
+    tasks.execute(tasks.Task(9, job, "prepare"), rt)   # other work frees the kept arrays
+    assert tasks._LAST == {}

@@ -183,10 +183,3 @@ def animate_frame(groom: Groom, head: EllipsoidHead, k: int, fps: float, wind: n
         p = np.where(alive[:, None], q, p)
     return out
 
-
-def animate(groom: Groom, head: EllipsoidHead, frames: int, fps: float,
-            wind: np.ndarray, strength: float = 0.45, frequency: float = 1.3,
-            strand_phase: float = 0.3) -> np.ndarray:
-    """Positions [S, F, P, 3] of every frame (see :func:`animate_frame`)."""
-    return np.stack([animate_frame(groom, head, k, fps, wind, strength, frequency, strand_phase)
-                     for k in range(frames)], axis=1)
