@@ -280,8 +280,9 @@ def bench_reconstruct(size: str, device, work: Path) -> list[dict]:
     t0 = time.perf_counter()
     m = evaluate(s, cap, frames)
     for k in ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "f1@2mm,20deg",
-              "f1@4mm,40deg", "angle_error_deg", "length_ratio", "drift_mm", "drift_truth_mm",
-              "motion_error_mm", "motion_truth_mm", "jitter_mm", "jitter_truth_mm"):
+              "f1@4mm,40deg", "angle_error_deg", "length_ratio", "drift_mm", "drift_still_mm",
+              "drift_truth_mm", "motion_error_mm", "motion_truth_mm", "jitter_mm",
+              "jitter_truth_mm"):
         if k in m:
             target = {"f1@3mm,30deg": 0.8, "drift_mm": 0.5}.get(k)
             recs.append({"stage": "accuracy", "metric": k, "unit": "", "ours": m[k],

@@ -34,8 +34,8 @@ ROWS: dict[str, list[str]] = {
     "alpha4=10": ["growth.alpha4=10"],
 }
 KEYS = ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "precision@2mm,20deg",
-        "angle_error_deg", "length_ratio", "drift_mm", "drift_truth_mm", "motion_error_mm",
-        "motion_truth_mm", "jitter_mm", "jitter_truth_mm", "hairs")
+        "angle_error_deg", "length_ratio", "drift_mm", "drift_still_mm", "drift_truth_mm",
+        "motion_error_mm", "motion_truth_mm", "jitter_mm", "jitter_truth_mm", "hairs")
 QUIET = ["run.formats=data", "run.previews=false"]
 
 
@@ -98,9 +98,10 @@ def main(argv=None) -> int:
                 f.write(json.dumps(rec) + "\n")
         table.append(rec)
     cols = ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "angle_error_deg",
-            "length_ratio", "drift_mm", "drift_truth_mm", "motion_error_mm", "jitter_mm", "hairs")
-    heads = ("P3", "R3", "F1@3", "angle", "len", "drift", "drift truth", "motion err", "jitter",
-             "hairs")
+            "length_ratio", "drift_mm", "drift_still_mm", "drift_truth_mm", "motion_error_mm",
+            "jitter_mm", "hairs")
+    heads = ("P3", "R3", "F1@3", "angle", "len", "drift", "drift still", "drift truth",
+             "motion err", "jitter", "hairs")
     print(f"| row | {' | '.join(heads)} |")
     print("|---|" + "---:|" * len(heads))
     for r in table:

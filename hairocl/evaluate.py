@@ -192,15 +192,19 @@ def _temporal(strands: Strands, G: np.ndarray) -> dict:
     to the nearest *other* true strand (the drift a reconstruction scores whose every hair is
     a true strand, one strand over: the floor set by how independently neighbouring strands
     move); motion error (see _motion); jitter: mean |P_k - 2 P_k+1 + P_k+2| of points,
-    ours and truth."""
+    ours and truth; drift_still: drift of the same hairs held at their frame-0 shape (what
+    standing still scores, the control for drift as motion_truth is for the motion error)."""
     F = G.shape[1]
     R = strands.positions.astype(np.float64)
     if F < 2 or len(R) == 0:
-        return {"drift_mm": 0.0, "drift_truth_mm": 0.0, "motion_error_mm": 0.0,
+        return {"drift_mm": 0.0, "drift_still_mm": 0.0, "drift_truth_mm": 0.0,
+                "motion_error_mm": 0.0,
                 "motion_truth_mm": 0.0, "jitter_mm": 0.0, "jitter_truth_mm": 0.0}
     g0, _, gid = _points(G[:, 0])
     tree0 = cKDTree(g0)
     drift = _drift(R, strands.point_count, G, tree0, gid)
+    # the same hairs held at frame 0: what drift a reconstruction that stood still scores
+    still = _drift(np.broadcast_to(R[:, :1], R.shape), strands.point_count, G, tree0, gid)
     counts = np.isfinite(G[:, 0, :, 0]).sum(axis=1)
     usable = np.flatnonzero(counts >= 2)
     rng = np.random.default_rng(0)
@@ -209,6 +213,7 @@ def _temporal(strands: Strands, G: np.ndarray) -> dict:
     jit = lambda P: np.nanmean(np.linalg.norm(P[:, :-2] - 2 * P[:, 1:-1] + P[:, 2:], axis=-1))  # noqa: E731
     motion, motion_truth = _motion(R, strands.point_count, G)
     return {"drift_mm": float(np.mean(drift) * 1e3),
+            "drift_still_mm": float(np.mean(still) * 1e3),
             "drift_truth_mm": (float(np.nanmean(floor) * 1e3) if np.isfinite(floor).any()
                                else float("nan")),  # nan: no strand has another to match
             "motion_error_mm": motion * 1e3, "motion_truth_mm": motion_truth * 1e3,

@@ -76,3 +76,16 @@ def test_motion_error_tells_a_still_hair_from_a_moving_one():
     assert moving["motion_error_mm"] == pytest.approx(0.0, abs=1e-5)
     assert still["motion_error_mm"] == pytest.approx(still["motion_truth_mm"], rel=1e-5)
     assert still["motion_truth_mm"] == pytest.approx(0.5 * np.mean(np.arange(1, F)), rel=1e-6)
+
+
+def test_drift_still_is_the_drift_of_standing_still():
+    """Strands sliding 1 mm a frame along x: a copy of them scores no drift while the same
+    hairs held at frame 0 score the mean distance change (drift_still_mm); a hair that
+    stands still scores drift_still_mm as its drift."""
+    G = _grid(spacing=10e-3)
+    G[:, :, :, 0] += 1e-3 * np.arange(F)[:, None]
+    moving = _temporal(_strands(G[:4]), G)
+    still = _temporal(_strands(np.repeat(G[:4, :1], F, axis=1)), G)
+    assert moving["drift_mm"] == pytest.approx(0.0, abs=1e-5)
+    assert moving["drift_still_mm"] == pytest.approx(np.mean(np.arange(F)), rel=1e-6)
+    assert still["drift_mm"] == pytest.approx(still["drift_still_mm"], rel=1e-9)
