@@ -125,13 +125,10 @@ def _segment_length(strands: Strands) -> float:
 DRIFT_TRUTH_SAMPLE = 1000  # true strands measured for drift_truth_mm (a fixed, seeded sample)
 
 
-def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, tree0, gid: np.ndarray,
+def _match(lines: np.ndarray, counts: np.ndarray, tree0, gid: np.ndarray,
            exclude: np.ndarray | None = None) -> np.ndarray:
-    """Per polyline [F, P, 3] (first counts[i] points): match it in frame 0 to the true strand
-    most of its points are nearest to (never strand exclude[i]), then the mean over frames of
-    |d_k - d_0|, d_k its points' mean distance to that strand in frame k."""
-    F = G.shape[1]
-    out = np.full(len(lines), np.nan)
+    """Per polyline [F, P, 3] (first counts[i] points): the true strand most of its frame-0
+    points are nearest to (never strand exclude[i]); -1 where there is none."""
     match = np.full(len(lines), -1)
     for h, (line, n) in enumerate(zip(lines, counts)):
         if exclude is None:
@@ -145,6 +142,16 @@ def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, tree0, gid: np.
             near = ids[np.arange(len(ids)), first][~own.all(axis=1)]
         if len(near):
             match[h] = np.bincount(near).argmax()
+    return match
+
+
+def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, match: np.ndarray
+           ) -> np.ndarray:
+    """Per polyline [F, P, 3] (first counts[i] points) matched to true strand match[i] (see
+    _match): the mean over frames of |d_k - d_0|, d_k its points' mean distance to that
+    strand in frame k; NaN where unmatched."""
+    F = G.shape[1]
+    out = np.full(len(lines), np.nan)
     for m in np.unique(match[match >= 0]):   # one tree per matched strand and frame
         hairs = np.nonzero(match == m)[0]
         dists = np.empty((len(hairs), F))
@@ -198,18 +205,20 @@ def _temporal(strands: Strands, G: np.ndarray) -> dict:
     R = strands.positions.astype(np.float64)
     if F < 2 or len(R) == 0:
         return {"drift_mm": 0.0, "drift_still_mm": 0.0, "drift_truth_mm": 0.0,
-                "motion_error_mm": 0.0,
-                "motion_truth_mm": 0.0, "jitter_mm": 0.0, "jitter_truth_mm": 0.0}
+                "motion_error_mm": 0.0, "motion_truth_mm": 0.0, "jitter_mm": 0.0,
+                "jitter_truth_mm": 0.0}
     g0, _, gid = _points(G[:, 0])
     tree0 = cKDTree(g0)
-    drift = _drift(R, strands.point_count, G, tree0, gid)
-    # the same hairs held at frame 0: what drift a reconstruction that stood still scores
-    still = _drift(np.broadcast_to(R[:, :1], R.shape), strands.point_count, G, tree0, gid)
+    match = _match(R, strands.point_count, tree0, gid)
+    drift = _drift(R, strands.point_count, G, match)
+    # the same hairs held at frame 0 (same match): what drift standing still scores
+    still = _drift(np.broadcast_to(R[:, :1], R.shape), strands.point_count, G, match)
     counts = np.isfinite(G[:, 0, :, 0]).sum(axis=1)
     usable = np.flatnonzero(counts >= 2)
     rng = np.random.default_rng(0)
     sample = np.sort(rng.choice(usable, size=min(DRIFT_TRUTH_SAMPLE, len(usable)), replace=False))
-    floor = _drift(G[sample], counts[sample], G, tree0, gid, exclude=sample)
+    floor = _drift(G[sample], counts[sample], G,
+                   _match(G[sample], counts[sample], tree0, gid, exclude=sample))
     jit = lambda P: np.nanmean(np.linalg.norm(P[:, :-2] - 2 * P[:, 1:-1] + P[:, 2:], axis=-1))  # noqa: E731
     motion, motion_truth = _motion(R, strands.point_count, G)
     return {"drift_mm": float(np.mean(drift) * 1e3),

@@ -70,6 +70,7 @@ class SegmentStep:
         self.k_lin = self.rt.kernel("grow", "grow_linearize", defines)
         self.grid = grid_record(volume)
         self.d_ld = self.rt.to_device(volume.ld_field.astype(np.float16), "ld")
+        self.d_no_flow = self.rt.to_device(np.zeros((1, 4), np.float32), "no flow rows")
         self.d_lh = self.rt.to_device(volume.lh_field.astype(np.float32), "lh")
         ids = np.arange(self.frames) if frame_ids is None else np.asarray(frame_ids)
         self.d_ids = self.rt.to_device(ids.astype(np.int32), "frame ids")
@@ -80,13 +81,13 @@ class SegmentStep:
         obs[..., 3] = np.asarray(has_o, np.float32)
         rt = self.rt
         if not self.flow_term:
-            rows = np.zeros((1, 4), np.float32)
-        elif flow is None:     # no camera saw any tip: zero rows, no term
-            rows = np.zeros((max(1, H) * self.frames * 3, 4), np.float32)
-        else:
-            rows = np.ascontiguousarray(np.asarray(flow, np.float32).reshape(H * self.frames * 3, 4))
+            d_rows = self.d_no_flow
+        else:                  # flow None: no camera saw any tip, zero rows, no term
+            rows = (np.zeros((max(1, H) * self.frames * 3, 4), np.float32) if flow is None
+                    else np.asarray(flow, np.float32).reshape(H * self.frames * 3, 4))
+            d_rows = rt.to_device(np.ascontiguousarray(rows), "flow rows")
         return (rt.to_device(_f4(P), "tips"), rt.to_device(_f4(previous), "previous"),
-                rt.to_device(obs, "observed"), rt.to_device(rows, "flow rows"), H,
+                rt.to_device(obs, "observed"), d_rows, H,
                 rt.to_device(np.asarray(grown, np.float32), "grown"),
                 rt.to_device(np.asarray(segment, np.int32), "segment"))
 

@@ -86,8 +86,9 @@ class Observer:
                 raise ValueError(f"flow has shape {flow.shape}; the maps need {(F, C, H, W, 2)}")
             defines.update(FLOW=1, FLOW_W=W, FLOW_H=H, FLOW_RIDGE=float(cfg.flow_ridge))
             self.d_flow = rt.to_device(np.ascontiguousarray(flow, np.float16), "optical flow")
-        else:
+        else:     # placeholders for the kernel's unused flow arguments
             self.d_flow = rt.to_device(np.zeros(2, np.float16), "no flow")
+            self.d_no_rows = rt.empty(16, "no flow rows")
         self.kernel = rt.kernel("grow", "grow_observe", defines)
         self.d_cams = rt.to_device(camera_records(volume.cameras), "cameras")
         self.d_vis = rt.to_device(volume.vis_bits, "visibility bits")
@@ -113,8 +114,11 @@ class Observer:
         out = np.empty((n, 4), np.float32)
         rt = self.rt
         d_out = rt.empty(out.nbytes, "observed orientations")
-        rows = np.empty((n if self.has_flow else 1, 3, 4), np.float32)
-        d_rows = rt.empty(rows.nbytes, "flow rows")
+        if self.has_flow:
+            rows = np.empty((n, 3, 4), np.float32)
+            d_rows = rt.empty(rows.nbytes, "flow rows")
+        else:
+            d_rows = self.d_no_rows
         self.kernel(rt.queue, (max(1, -(-n // 8)) * 8,), (8,), rt.to_device(p4, "tips"),
                     rt.to_device(d4, "previous directions"),
                     rt.to_device(np.asarray(frames, np.int32), "frames"), np.int32(n),

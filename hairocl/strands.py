@@ -228,11 +228,11 @@ def growth_machinery(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
     optical flow (hairocl.flow), needed when growth.alpha5 > 0 (the position term E_F)."""
     cfg = (config or Config()).growth
     F = volume.occupancy.shape[0]
-    if uses_flow(cfg, F) and flow is None:
+    on = uses_flow(cfg, F)
+    if on and flow is None:
         raise ValueError("growth.alpha5 > 0 (the position term E_F) needs the capture's optical "
                          "flow: pass flow=hairocl.flow.backward_flow(capture, config.growth)")
-    return (Observer(volume, theta, confidence, cfg, device,
-                     flow=flow if uses_flow(cfg, F) else None),
+    return (Observer(volume, theta, confidence, cfg, device, flow=flow if on else None),
             SegmentStep(volume, F, cfg, device))
 
 
