@@ -333,8 +333,12 @@ def _peak_flops(rt) -> float:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["accuracy"]:          # its own options: python -m bench accuracy --help
+        from bench.accuracy import main as accuracy_main
+        return accuracy_main(argv[1:])
     ap = argparse.ArgumentParser(prog="python -m bench")
-    ap.add_argument("stage", choices=STAGES + ("all",))
+    ap.add_argument("stage", choices=STAGES + ("all", "accuracy"))
     ap.add_argument("--size", choices=("small", "paper"), default="small")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--device")

@@ -88,7 +88,7 @@ def timings(gpu, work: Path) -> dict:
     big = r.take(np.arange(100_000) % len(r))
     big.positions = big.positions + rng.normal(scale=2e-4, size=big.positions.shape)
     t0 = time.perf_counter()
-    pos, count = grow(volume, big, theta, conf, cfg, rt, progress=False)
+    pos, count, _ = grow(volume, big, theta, conf, cfg, rt, progress=False)
     dt = time.perf_counter() - t0
     steps = int(count.sum()) * pos.shape[1]
     res["growth_100k_seconds"] = dt

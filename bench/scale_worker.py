@@ -37,7 +37,7 @@ def main(capture: str, stages: str, n: int, device: str | None) -> dict:
     grow(volume, r.take(slice(0, min(n, 256))), maps["theta"], maps["confidence"], cfg, rt,
          progress=False, machinery=mach)                  # compile and warm up
     t0 = time.perf_counter()
-    pos, count = grow(volume, r, maps["theta"], maps["confidence"], cfg, rt, progress=False,
+    pos, count, _ = grow(volume, r, maps["theta"], maps["confidence"], cfg, rt, progress=False,
                       machinery=mach)
     dt = time.perf_counter() - t0
     max_seg = int(np.floor(cfg.growth.max_length / cfg.growth.segment_length))

@@ -10,6 +10,12 @@ import click
 from .errors import CaptureError, PathError
 
 
+def synth_looks() -> list[str]:
+    """The renderer's named looks (hairocl.synth.looks), for --look's choices."""
+    from .synth.looks import LOOKS
+    return list(LOOKS)
+
+
 def _fail(msg: str) -> None:
     click.secho(f"error: {msg}", fg="red", err=True)
     sys.exit(2)
@@ -71,11 +77,25 @@ def info(capture: Path) -> None:
 @click.option("--strand-phase", type=float, help="How independently neighbouring strands move "
               "(each strand's share of its own gust phase; presets 0.3, 0 = one coherent wave).")
 @click.option("--head", "head_mesh", type=click.Path(exists=True, path_type=Path),
-              help="Head mesh (OBJ/PLY, metres, +z up, face towards -y) instead of the ellipsoid.")
+              help="Head mesh (OBJ/PLY/.tfxmesh) instead of the ellipsoid: metres, +z up, face "
+                   "towards -y, or with --groom in the groom's units and axes.")
+@click.option("--groom", "grooms", multiple=True, type=click.Path(path_type=Path),
+              help="A groom made elsewhere (TressFX .tfx, .hair, USD curves, OBJ/PLY polylines); "
+                   "repeat for the layers of one groom.")
+@click.option("--units", default="m", show_default=True,
+              help="The groom's and head's units: m, cm, mm or metres per unit.")
+@click.option("--up", default="+z", show_default=True, help="The groom's up axis.")
+@click.option("--face", default="-y", show_default=True, help="The direction the groom's face looks.")
+@click.option("--follow", type=int, default=0, show_default=True,
+              help="Follow hairs interpolated beside each strand of the groom.")
+@click.option("--look", type=click.Choice(sorted(synth_looks())), default="classic",
+              show_default=True, help="Hair and skin colours, lighting and camera faults.")
+@click.option("--withhold-masks", is_flag=True,
+              help="Write the true masks to groundtruth/masks/ instead of masks/ (keying runs).")
 @click.option("--sheet/--no-sheet", default=True, show_default=True,
               help="Also write a contact sheet of frame 0 (OUT/contact_sheet.png).")
 def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed, strand_phase,
-          head_mesh, sheet) -> None:
+          head_mesh, grooms, units, up, face, follow, look, withhold_masks, sheet) -> None:
     """Make a synthetic capture with ground truth in OUT."""
     import time
     from . import synth as synth_mod
@@ -90,7 +110,9 @@ def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed
         path = synth_mod.make_capture(out, preset, hairs=hairs, frames=frames, style=style,
                                       rig=rig, cameras=cameras, width=width, height=height,
                                       seed=seed, strand_phase=strand_phase,
-                                      head_mesh=head_mesh)
+                                      head_mesh=head_mesh, groom=list(grooms) or None,
+                                      units=units, up=up, face=face, follow=follow, look=look,
+                                      withhold_masks=withhold_masks)
     except ValueError as exc:
         _fail(str(exc))
     dt = time.perf_counter() - t0
@@ -175,6 +197,12 @@ def reconstruct(capture: Path, out: Path, config_path, overrides, device, force)
     rep = strands.report
     click.echo(f"{rep['hairs_kept']} hairs ({rep['hairs_removed_noise']} removed as noisy) over "
                f"{cap.n_frames} frames in {time.perf_counter() - t0:.1f} s -> {out}")
+    reasons = sorted(rep.get("stop_reasons", {}).items(), key=lambda kv: -kv[1])
+    total = sum(c for _, c in reasons)
+    if total:
+        click.echo("hairs stopped: " + ", ".join(
+            f"{n.replace('_', ' ')} {100 * c / total:.0f}%" for n, c in reasons[:2] if c)
+            + f"; stubs under 1 cm: {100 * rep.get('stub_share', 0):.0f}% of kept hairs")
     if (out / "previews").is_dir():
         click.echo(f"previews: {out / 'previews'}")
 

@@ -45,6 +45,11 @@ class SegmentConfig:
                                                             "of the same hue is more saturated")
     skin_min_value: float = _p(0.28, "1", "skin is at least this bright")
     dark_value: float = _p(0.12, "1", "very dark pixels count as foreground hair (paper §4)")
+    method: str = _p("adaptive", "-", "'adaptive' (default): the HSV rule above seeds a colour "
+                                      "and texture model learnt from this capture's images; "
+                                      "'hsv': the rule alone (issue 14, docs/DECISIONS.md)")
+    denoise: float = _p(1.0, "px", "Gaussian blur before keying (sensor noise keys as speckle)")
+    smooth: float = _p(2.0, "px", "Gaussian smoothing of the class posteriors (label speckle)")
 
 
 @dataclass
@@ -52,11 +57,18 @@ class OrientationConfig:
     """The oriented filter bank (ALGORITHM.md, 2D orientation)."""
 
     angles: int = _p(64, "count", "K angles theta_i = i*pi/K; the field uses 32 to 180")
-    wavelengths: list = _p([2.0, 4.0], "px", "paper's lambda = 2, 4, read as the across-strand "
-                                             "Gaussian scale of the filter")
-    elongation: float = _p(2.0, "1", "along-strand sigma / across-strand sigma")
-    harmonics: int = _p(5, "count", "odd angular harmonics m = 1, 3, ... steering the bank; "
-                                    "5 reproduce elongation-2 kernels to 0.6% (L2)")
+    wavelengths: list = _p([1.0, 2.0], "px", "the across-strand Gaussian scale of each filter "
+                                             "(the paper's lambda = 2, 4; 1 and 2 measured "
+                                             "better on strands thinner than a pixel: "
+                                             "docs/DECISIONS.md, 'Orientation filter')")
+    elongation: float = _p(3.0, "1", "along-strand sigma / across-strand sigma")
+    filter: str = _p("quadrature", "-", "'quadrature' (default: the odd and even kernels' "
+                                        "energy), 'odd' (first derivative across: edges; "
+                                        "the bank before issue 14) or 'even' (second "
+                                        "derivative: a strand's crest)")
+    harmonics: int = _p(7, "count", "angular harmonics per parity steering the bank (odd "
+                                    "m = 1, 3, ...; even m = 0, 2, ...); 7 reproduce "
+                                    "elongation-3 kernels to 1.2% (odd) and 3.5% (even) L2")
     radius_sigmas: float = _p(3.0, "1", "kernel half-size in sigmas (of the larger axis)")
     max_confidence: float = _p(100.0, "1/rad^2", "confidence 1/sigma^2 is clamped here")
     min_response: float = _p(1e-4, "luminance", "a pixel whose response curve spans less than "

@@ -1,10 +1,13 @@
 """2D hair orientation per image: the steered filter bank on the device (ALGORITHM.md).
 
-The bank is K rotated anisotropic first-derivative-of-Gaussian kernels per scale
-(across-strand sigma = the paper's lambda, along-strand sigma = elongation x lambda),
-written in an angular-harmonic basis: K_theta(r, phi) = sum_{m odd} a_m(r) sin(m(phi - theta)).
-The truncation to ``harmonics`` terms *is* the bank's definition: the NumPy reference
-and the OpenCV peer use exactly these steered kernels (``FilterBank.kernels``).
+The bank is K rotated anisotropic derivative-of-Gaussian kernels per scale (across-strand
+sigma = the paper's lambda, along-strand sigma = elongation x lambda), written in an
+angular-harmonic basis. The odd kernel (first derivative across: a strand's edges) is
+K_theta(r, phi) = sum_{m odd} a_m(r) sin(m(phi - theta)); the even one (second derivative,
+zero-mean: its crest) is sum_{m even} b_m(r) cos(m(phi - theta)). ``orientation.filter``
+picks odd, even, or both as a quadrature pair (the response is their energy). The
+truncation to ``harmonics`` terms *is* the bank's definition: the NumPy reference and the
+OpenCV peer use exactly these steered kernels (``FilterBank.kernels``).
 """
 
 from __future__ import annotations
@@ -34,11 +37,14 @@ class FilterBank:
     radius: int
     harmonics: int
     taps: np.ndarray     # [T, 2] int32 (dx, dy)
-    weights: np.ndarray  # [T, 2 * harmonics] float64: a_m sin(m phi), a_m cos(m phi) per m
+    weights: np.ndarray  # [T, 2 * harmonics] float64, per m: a_m sin(m phi), a_m cos(m phi)
+                         # (odd); b_m cos(m phi), -b_m sin(m phi) (even)
+    parity: str = "odd"
 
     @property
     def orders(self) -> np.ndarray:
-        return np.arange(1, 2 * self.harmonics, 2)
+        start = 1 if self.parity == "odd" else 0
+        return np.arange(start, 2 * self.harmonics + start - 1, 2)
 
     def kernels(self, angles: int) -> np.ndarray:
         """The steered kernels [K, 2R+1, 2R+1] (float64), indexed [k, dy + R, dx + R]."""
@@ -53,31 +59,49 @@ class FilterBank:
         return out
 
 
-def _dog(dx: np.ndarray, dy: np.ndarray, sigma: float, elongation: float) -> np.ndarray:
-    """The unrotated kernel: strand along +x, derivative across (along y)."""
-    return dy / sigma ** 2 * np.exp(-dy ** 2 / (2 * sigma ** 2)
-                                    - dx ** 2 / (2 * (elongation * sigma) ** 2))
+def _dog(dx: np.ndarray, dy: np.ndarray, sigma: float, elongation: float,
+         parity: str = "odd") -> np.ndarray:
+    """The unrotated kernel: strand along +x, first (odd) or second (even) derivative
+    across it (along y)."""
+    g = np.exp(-dy ** 2 / (2 * sigma ** 2) - dx ** 2 / (2 * (elongation * sigma) ** 2))
+    if parity == "odd":
+        return dy / sigma ** 2 * g
+    return (dy ** 2 / sigma ** 2 - 1.0) / sigma ** 2 * g
+
+
+PARITIES = {"odd": ("odd",), "even": ("even",), "quadrature": ("odd", "even")}
 
 
 def make_bank(sigma: float, elongation: float, radius_sigmas: float,
-              harmonics: int) -> FilterBank:
-    """The harmonic basis of one scale, sampled at integer taps within the support disc."""
+              harmonics: int, parity: str = "odd") -> FilterBank:
+    """The harmonic basis of one scale and parity, sampled at integer taps within the
+    support disc (the centre too for even kernels, each basis function made zero-mean
+    so that no steered kernel answers flat brightness)."""
+    if parity not in ("odd", "even"):
+        raise ValueError(f"parity '{parity}': expected 'odd' or 'even'")
     radius = int(np.ceil(radius_sigmas * max(1.0, elongation) * sigma))
     d = np.arange(-radius, radius + 1)
     dx, dy = (a.ravel() for a in np.meshgrid(d, d))
     r = np.hypot(dx, dy)
-    keep = (r <= radius) & (r > 0)
+    keep = (r <= radius) & ((r > 0) | (parity == "even"))
     dx, dy, r = dx[keep], dy[keep], r[keep]
     phi = np.arctan2(dy, dx)
     psi = np.linspace(0, 2 * np.pi, QUADRATURE, endpoint=False)
-    ring = _dog(r[:, None] * np.cos(psi), r[:, None] * np.sin(psi), sigma, elongation)
+    ring = _dog(r[:, None] * np.cos(psi), r[:, None] * np.sin(psi), sigma, elongation, parity)
     w = np.empty((len(r), 2 * harmonics))
-    for h, m in enumerate(range(1, 2 * harmonics, 2)):
-        a = 2.0 * (ring * np.sin(m * psi)).mean(axis=1)
-        w[:, 2 * h] = a * np.sin(m * phi)
-        w[:, 2 * h + 1] = a * np.cos(m * phi)
+    if parity == "odd":
+        for h, m in enumerate(range(1, 2 * harmonics, 2)):
+            a = 2.0 * (ring * np.sin(m * psi)).mean(axis=1)
+            w[:, 2 * h] = a * np.sin(m * phi)
+            w[:, 2 * h + 1] = a * np.cos(m * phi)
+    else:
+        for h, m in enumerate(range(0, 2 * harmonics - 1, 2)):
+            b = (1.0 if m == 0 else 2.0) * (ring * np.cos(m * psi)).mean(axis=1)
+            w[:, 2 * h] = b * np.cos(m * phi)
+            w[:, 2 * h + 1] = -b * np.sin(m * phi)
+        w -= w.mean(axis=0, keepdims=True)
     return FilterBank(float(sigma), float(elongation), radius, int(harmonics),
-                      np.stack([dx, dy], axis=1).astype(np.int32), w)
+                      np.stack([dx, dy], axis=1).astype(np.int32), w, parity)
 
 
 @dataclass
@@ -115,28 +139,46 @@ class OrientationBank:
         c = self.config
         if c.angles < 2:
             raise ValueError(f"orientation.angles = {c.angles}: need at least 2")
-        self.banks = [make_bank(s, c.elongation, c.radius_sigmas, c.harmonics)
-                      for s in c.wavelengths]
+        if c.filter not in PARITIES:
+            raise ValueError(f"orientation.filter = '{c.filter}': expected one of "
+                             f"{', '.join(PARITIES)}")
+        # per scale, the banks whose responses make one curve (two: a quadrature pair)
+        self.banks = [[make_bank(s, c.elongation, c.radius_sigmas, c.harmonics, p)
+                       for p in PARITIES[c.filter]] for s in c.wavelengths]
 
     @cached_property
     def _device_banks(self):
         out = []
         th = np.arange(self.config.angles) * np.pi / self.config.angles
-        for i, b in enumerate(self.banks):
-            m = b.orders
-            trig = np.stack([np.cos(np.outer(th, m)), np.sin(np.outer(th, m))], axis=-1)
-            nb = 2 * b.harmonics
-            half = (b.taps[:, 1] > 0) | ((b.taps[:, 1] == 0) & (b.taps[:, 0] > 0))
-            w = np.ascontiguousarray(b.weights[half], dtype=np.float32)
-            taps = np.ascontiguousarray(b.taps[half])
-            defines = {"RADIUS": b.radius, "NTAPS": len(taps), "NB": nb,
+        trig = lambda m: np.stack([np.cos(np.outer(th, m)), np.sin(np.outer(th, m)),  # noqa: E731
+                                   ], axis=-1).astype(np.float32)
+        for i, group in enumerate(self.banks):
+            b0 = group[0]
+            half = (b0.taps[:, 1] > 0) | ((b0.taps[:, 1] == 0) & (b0.taps[:, 0] > 0))
+            taps = np.ascontiguousarray(b0.taps[half])
+            w, centre, tables = [], [], {}
+            for b in group:   # one half-plane tap list; the even bank adds the centre
+                sel = (b.taps[:, 1] > 0) | ((b.taps[:, 1] == 0) & (b.taps[:, 0] > 0))
+                assert np.array_equal(b.taps[sel], taps)
+                w.append(b.weights[sel])
+                at0 = np.all(b.taps == 0, axis=1)
+                centre.append(b.weights[at0][0] if at0.any() else np.zeros(b.weights.shape[1]))
+                tables[b.parity] = trig(b.orders)
+            parity = sum({"odd": 1, "even": 2}[b.parity] for b in group)
+            nb = 2 * b0.harmonics
+            defines = {"RADIUS": b0.radius, "NTAPS": len(taps), "NB": nb, "PARITY": parity,
                        "NANGLES": self.config.angles, "LX": LX, "LY": LY, "PX": PX, "RY": RY,
                        "MAX_CONF": float(self.config.max_confidence),
                        "MIN_RESPONSE": float(self.config.min_response), "COMBINE": int(i > 0)}
             k = self.rt.kernel("orientation", "orientation_bank", defines)
+            dummy = np.zeros((1, 1, 2), np.float32)
             out.append((k, self.rt.to_device(taps, "taps"),
-                        self.rt.to_device(w, "basis weights"),
-                        self.rt.to_device(trig.astype(np.float32), "angle table")))
+                        self.rt.to_device(np.ascontiguousarray(np.concatenate(w, 1), np.float32),
+                                          "basis weights"),
+                        self.rt.to_device(np.concatenate(centre).astype(np.float32),
+                                          "centre weights"),
+                        self.rt.to_device(tables.get("odd", dummy), "angle table"),
+                        self.rt.to_device(tables.get("even", dummy), "even angle table")))
         return out
 
     def __call__(self, images, masks: np.ndarray | None = None) -> OrientationMaps:
@@ -168,9 +210,10 @@ class OrientationBank:
         nbytes = n * H * W * 4
         d_th, d_var, d_conf = (rt.empty(nbytes, "orientation maps") for _ in range(3))
         gsize = (-(-W // (LX * PX)) * LX, -(-H // (LY * RY)) * LY, n)
-        for k, taps, weights, trig in self._device_banks:
+        for k, taps, weights, centre, trig, trig_e in self._device_banks:
             k(rt.queue, gsize, (LX, LY, 1), d_img, d_mask, np.int32(masks is not None),
-              taps, weights, trig, np.int32(W), np.int32(H), d_th, d_var, d_conf)
+              taps, weights, centre, trig, trig_e, np.int32(W), np.int32(H), d_th, d_var,
+              d_conf)
         for dst, src in ((out.theta, d_th), (out.variance, d_var), (out.confidence, d_conf)):
             host = np.empty((n, H, W), np.float32)
             cl.enqueue_copy(rt.queue, host, src)

@@ -140,8 +140,9 @@ def flow_stage(capture: Capture, config: Config, folder, hashes: dict, t: dict,
 def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, config: Config,
                rt, folder, stamp: str, progress: bool = False, log=lambda m: None,
                name: str = "growth.partial", labels: np.ndarray | None = None,
-               flow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Growth of these roots, checkpointed under OUT/stages/<name> and resumed from it."""
+               flow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Growth of these roots, checkpointed under OUT/stages/<name> and resumed from it:
+    positions, point counts and stop codes (hairocl.strands.STOP_REASONS)."""
     resume = save = None
     if folder is not None:
         resume = folder.load(name, stamp)
@@ -149,9 +150,8 @@ def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, co
             log(f"growth: resuming at segment {int(resume['segment']) + 1} from "
                 f"{folder.path(name)}")
         save = lambda state: folder.save(name, stamp, state)  # noqa: E731
-    positions, count = grow(volume, r, theta, conf, config, rt, progress, resume, save,
-                            config.run.checkpoint_seconds, labels=labels, flow=flow)
-    return positions, count
+    return grow(volume, r, theta, conf, config, rt, progress, resume, save,
+                config.run.checkpoint_seconds, labels=labels, flow=flow)
 
 
 def reconstruct(capture: Capture, config: Config | None = None, device=None,
@@ -178,19 +178,21 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
         if a is None:
             flow = flow_stage(capture, config, folder, hashes, t, progress, log)
             t0 = time.perf_counter()
-            positions, count = grow_stage(volume, r, theta, conf, config, rt, folder,
-                                          hashes.get("growth", ""), progress, log, PARTIAL,
-                                          labels, flow)
-            st.put("growth", {"positions": positions, "count": count}, config.run.keep_stages)
+            positions, count, stop = grow_stage(volume, r, theta, conf, config, rt, folder,
+                                                hashes.get("growth", ""), progress, log,
+                                                PARTIAL, labels, flow)
+            st.put("growth", {"positions": positions, "count": count, "stop": stop},
+                   config.run.keep_stages)
             if folder is not None:
                 folder.drop(PARTIAL)
         else:
-            positions, count = a["positions"], a["count"]
+            positions, count, stop = a["positions"], a["count"], a["stop"]
         t["growth"] = time.perf_counter() - t0
     for w in caught:
         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     strands = conclude(capture, config, positions, count, r, rt.name, t,
-                       [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes)
+                       [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes,
+                       stop)
     if folder is not None:
         t0 = time.perf_counter()
         write_result(strands, capture, folder.out, config, progress)
@@ -198,11 +200,28 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
     return strands
 
 
+def growth_summary(count: np.ndarray, stop: np.ndarray, kept: np.ndarray, ls: float) -> dict:
+    """Why hairs stopped (every grown hair, by STOP_REASONS) and how long the kept ones are
+    (a histogram in millimetres, 1 cm stubs first), for report.json."""
+    from .strands import STOP_REASONS
+    codes = np.bincount(np.asarray(stop, np.int64), minlength=len(STOP_REASONS))
+    length_mm = (np.asarray(count)[kept] - 1) * ls * 1e3
+    edges = [0, 10, 20, 50, 100, 150, 200, 300, 500, 1000]
+    hist, _ = np.histogram(length_mm, bins=edges + [np.inf])
+    return {"stop_reasons": {n: int(c) for n, c in zip(STOP_REASONS, codes)},
+            "length_histogram_mm": {"edges": edges, "counts": hist.astype(int).tolist()},
+            "stub_share": float(np.mean(length_mm < 10)) if len(length_mm) else 0.0}
+
+
 def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.ndarray,
-             r: Roots, device_name: str, t: dict, warns: list, st, hashes: dict) -> Strands:
+             r: Roots, device_name: str, t: dict, warns: list, st, hashes: dict,
+             stop: np.ndarray | None = None) -> Strands:
     """Noise measure and removal, capture metadata and the report."""
     t0 = time.perf_counter()
     strands = finish(positions, count, config)
+    if stop is not None:
+        strands.report.update(growth_summary(count, stop, strands.root_index,
+                                             config.growth.segment_length))
     t["noise"] = time.perf_counter() - t0
     strands.frame_numbers = np.asarray(capture.frames)
     strands.fps, strands.up = capture.fps, np.asarray(capture.up, float)

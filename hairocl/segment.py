@@ -1,9 +1,15 @@
-"""Silhouette and hair masks by HSV chroma keying (paper §3.1, §4).
+"""Silhouette and hair masks by chroma keying (paper §3.1, §4), learnt per capture.
 
-A background key (hue near the screen's, saturated enough, not dark) separates the
-subject from the screen; within the subject a skin key (hue, saturation band, not
-dark) separates skin; the rest, and every very dark pixel, is hair. Masks that the
-capture provides win over keying. Labels: 0 background, 1 skin, 2 hair.
+The rule (:func:`key_image`): a background key (hue near the screen's, saturated
+enough, not dark) separates the subject from the screen; within the subject a skin key
+(hue, saturation band, not dark) separates skin; the rest, and every very dark pixel, is
+hair. Fixed thresholds fail where this capture's hair and skin colours are close, so by
+default (``segment.method = "adaptive"``) the rule only seeds a model learnt from the
+capture itself: one Gaussian per class over colour (CIE Lab) and oriented texture (hair
+has it, skin and screen do not), fitted to the seeds the rule is surest of, refitted to
+its own labels, applied to every image, with the class posteriors smoothed so that sensor
+noise does not key as speckle. Masks that the capture provides win over keying. Labels:
+0 background, 1 skin, 2 hair.
 """
 
 from __future__ import annotations
@@ -44,6 +50,116 @@ def key_image(image: np.ndarray, cfg: SegmentConfig | None = None) -> np.ndarray
     return labels
 
 
+def _denoised(image: np.ndarray, sigma: float) -> np.ndarray:
+    import cv2
+    rgb = np.clip(to_rgb_float(image), 0.0, 1.0).astype(np.float32)
+    return cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > 0 else rgb
+
+
+def features(rgb: np.ndarray) -> np.ndarray:
+    """[H, W, 5] per pixel: L*, a*, b* (scaled to about unit range) and two texture cues
+    of the luminance: the log of its local gradient energy relative to its brightness,
+    and how coherent the gradients' direction is (strands: one direction; noise: none)."""
+    import cv2
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2Lab)            # float: L 0..100, a, b about +-100
+    grey = lab[..., 0] / 100.0
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    box = lambda a: cv2.GaussianBlur(a, (0, 0), 2.0)  # noqa: E731
+    jxx, jyy, jxy = box(gx * gx), box(gy * gy), box(gx * gy)
+    trace = jxx + jyy
+    coherence = np.sqrt((jxx - jyy) ** 2 + 4 * jxy ** 2) / (trace + 1e-6)
+    energy = np.log(trace / (box(grey) ** 2 + 1e-2) + 1e-4)
+    return np.stack([lab[..., 0] / 25.0, lab[..., 1] / 25.0, lab[..., 2] / 25.0,
+                     energy / 2.0, coherence * 2.0], axis=-1).astype(np.float32)
+
+
+class ColourModel:
+    """One full-covariance Gaussian per label over :func:`features`, with priors."""
+
+    def __init__(self, samples: np.ndarray, labels: np.ndarray):
+        self.classes, self.mean, self.icov, self.logc = [], [], [], []
+        for c in (BACKGROUND, SKIN, HAIR):
+            x = samples[labels == c]
+            if len(x) < 50:          # a capture without skin (or screen) in view
+                continue
+            cov = np.cov(x.T) + np.eye(x.shape[1]) * 1e-3
+            self.classes.append(c)
+            self.mean.append(x.mean(0))
+            self.icov.append(np.linalg.inv(cov))
+            self.logc.append(np.log(len(x) / len(samples)) - 0.5 * np.linalg.slogdet(cov)[1])
+
+    def log_posteriors(self, f: np.ndarray) -> np.ndarray:
+        """[..., 3] unnormalized log posteriors (-inf for a class absent from the model)."""
+        out = np.full(f.shape[:-1] + (3,), -np.inf, np.float32)
+        for c, m, ic, lc in zip(self.classes, self.mean, self.icov, self.logc):
+            d = f - m
+            out[..., c] = lc - 0.5 * np.einsum("...i,ij,...j->...", d, ic, d)
+        return out
+
+
+def _classify(model: ColourModel, f: np.ndarray, smooth: float) -> np.ndarray:
+    import cv2
+    lp = model.log_posteriors(f)
+    lp = lp - lp.max(axis=-1, keepdims=True)
+    post = np.exp(lp)
+    post /= post.sum(axis=-1, keepdims=True)
+    if smooth > 0:
+        post = np.stack([cv2.GaussianBlur(post[..., c], (0, 0), smooth) for c in range(3)], -1)
+    return post.argmax(axis=-1).astype(np.uint8)
+
+
+SEED_ERODE = 2           # px: seeds keep this far from the rule's label edges
+MODEL_SAMPLES = 200_000  # pixels drawn (over the capture's first frame) to fit the model
+
+
+def _seeds(labels: np.ndarray) -> np.ndarray:
+    """The rule's labels where it is surest (eroded away from its class edges), else 255."""
+    import cv2
+    out = np.full(labels.shape, 255, np.uint8)
+    k = np.ones((2 * SEED_ERODE + 1,) * 2, np.uint8)
+    for c in (BACKGROUND, SKIN, HAIR):
+        out[cv2.erode((labels == c).astype(np.uint8), k) > 0] = c
+    return out
+
+
+def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
+              ) -> ColourModel | None:
+    """The colour and texture model of these images: fitted to the rule's seeds, then
+    refitted once to its own labels. None when the rule finds no class to seed."""
+    rng = np.random.default_rng(seed)
+    feats = []
+    labels = []
+    for im in images:
+        rgb = _denoised(im, cfg.denoise)
+        feats.append(features(rgb))
+        labels.append(_seeds(key_image(rgb, cfg)))
+    model = None
+    for _ in range(2):
+        xs, ys = [], []
+        per = max(1, MODEL_SAMPLES // len(images))
+        for f, lab in zip(feats, labels):
+            ok = np.flatnonzero(lab.ravel() != 255)
+            pick = rng.choice(ok, size=min(per, len(ok)), replace=False) if len(ok) else ok
+            xs.append(f.reshape(-1, f.shape[-1])[pick])
+            ys.append(lab.ravel()[pick])
+        fitted = ColourModel(np.concatenate(xs), np.concatenate(ys))
+        if not fitted.classes:
+            return model
+        model = fitted
+        labels = [_seeds(_classify(model, f, cfg.smooth)) for f in feats]
+    return model
+
+
+def adaptive_key(image: np.ndarray, model: ColourModel | None, cfg: SegmentConfig
+                 ) -> np.ndarray:
+    """Labels [H, W] of one image by a fitted model (the rule where there is none)."""
+    rgb = _denoised(image, cfg.denoise)
+    if model is None:
+        return key_image(rgb, cfg)
+    return _classify(model, features(rgb), cfg.smooth)
+
+
 def capture_segment_config(capture: Capture, config: Config | SegmentConfig | None) -> SegmentConfig:
     """The keying settings: the config's, with the capture's ``[chroma]`` table over them."""
     base = config.segment if isinstance(config, Config) else (config or SegmentConfig())
@@ -53,7 +169,8 @@ def capture_segment_config(capture: Capture, config: Config | SegmentConfig | No
         raise CaptureError(capture.path / "capture.toml",
                            f"[chroma] has unknown keys {', '.join(sorted(unknown))} "
                            f"(known: {', '.join(sorted(fields))})")
-    return dataclasses.replace(base, **{k: float(v) for k, v in capture.chroma.items()})
+    return dataclasses.replace(base, **{k: type(getattr(base, k))(v)
+                                        for k, v in capture.chroma.items()})
 
 
 def segment(capture: Capture, config: Config | SegmentConfig | None = None,
@@ -66,17 +183,30 @@ def segment(capture: Capture, config: Config | SegmentConfig | None = None,
         raise CaptureError(capture.path / "cameras.json",
                            "cameras of different image sizes need per-camera label arrays; "
                            "hairocl.segment stacks them and needs one size")
+    if cfg.method not in ("adaptive", "hsv"):
+        raise ValueError(f"segment.method = '{cfg.method}': expected 'adaptive' or 'hsv'")
     out = np.zeros((capture.n_cameras, capture.n_frames, H, W), np.uint8)
-    jobs = [(j, k) for j in range(capture.n_cameras) for k in range(capture.n_frames)]
+    C, F = capture.n_cameras, capture.n_frames
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(jobs), desc="segment", unit="img")
-    for j, k in jobs:
-        m = capture.mask(j, k)
-        out[j, k] = m if m is not None else key_image(capture.image(j, k), cfg)
+        bar = tqdm(total=C * F, desc="segment", unit="img")
+    model = None
+    if cfg.method == "adaptive":   # fitted once, on frame 0's keyed views, for every frame
+        first = [j for j in range(C) if capture.mask(j, 0) is None]
+        if first:
+            model = fit_model([capture.image(j, 0) for j in first], cfg)
+    for k in range(F):
+        for j in range(C):
+            m = capture.mask(j, k)
+            if m is not None:
+                out[j, k] = m
+            elif cfg.method == "hsv":
+                out[j, k] = key_image(capture.image(j, k), cfg)
+            else:
+                out[j, k] = adaptive_key(capture.image(j, k), model, cfg)
         if bar:
-            bar.update()
+            bar.update(C)
     if bar:
         bar.close()
     return out

@@ -220,6 +220,13 @@ def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = N
     return (out.mean(axis=1) > cfg.stop_fraction) | (ld_new < -cfg.stop_depth).any(axis=1)
 
 
+STOP_REASONS = ("max_length", "left_volume", "hair_label", "unobserved")
+"""Why a hair stopped growing (report.json's stop_reasons; grow's stop codes index this):
+it reached growth.max_length; its tip left the hair volume (the stop rule on ld); its tip
+left what the cameras label hair (growth.hair_stop); or no two cameras saw it over the
+last growth.unobserved_length (growth.unobserved_stop)."""
+
+
 def growth_machinery(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
                      config: Config | None = None, device=None,
                      flow: np.ndarray | None = None) -> tuple:
@@ -266,7 +273,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
          resume: dict | None = None, checkpoint=None, checkpoint_seconds: float = -1.0,
          machinery: tuple | None = None, labels: np.ndarray | None = None,
          flow: np.ndarray | None = None) -> tuple:
-    """Grow every root's hair; returns positions [R, F, P, 3] and point counts [R].
+    """Grow every root's hair; returns positions [R, F, P, 3], point counts [R] and stop
+    codes [R].
 
     theta, confidence: [F, C, H, W] orientation maps of every frame and camera.
     checkpoint(state) is called every checkpoint_seconds (0: every segment) with the loop's
@@ -274,6 +282,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     machinery: (Observer, SegmentStep) of growth_machinery, to reuse their device uploads.
     labels: [C, F, H, W] segmentation, for the hair-label stop test (growth.hair_stop).
     flow: [F, C, H, W, 2] backward optical flow, for E_F (growth.alpha5 > 0).
+    Also returns each hair's stop code [R] int8, an index into STOP_REASONS.
     """
     import time
     cfg = (config or Config()).growth
@@ -288,6 +297,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         count, active = resume["count"].copy(), resume["active"].copy()
         chunks = list(np.moveaxis(resume["positions"], 2, 0))
         first = int(resume["segment"]) + 1
+        stop_code = resume["stop"].copy() if "stop" in resume else np.zeros(R, np.int8)
     else:
         tips = np.repeat(roots.positions[:, None, :], F, axis=1)
         prev = np.repeat(roots.directions[:, None, :], F, axis=1)
@@ -295,6 +305,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         count = np.ones(R, np.int32)
         active = np.arange(R)
         first = 1
+        stop_code = np.zeros(R, np.int8)
     window = max(1, int(round(cfg.unobserved_length / ls)))
     if resume is not None and "missing" in resume:
         missing = resume["missing"].copy()
@@ -319,10 +330,15 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         off = None
         if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:
             off = not_hair(volume, labels, new, cfg.hair_stop)
-        stop = _stop(ld_new, cfg, off)
+        left = _stop(ld_new, cfg)
+        stop = left | _stop(ld_new, cfg, off) if off is not None else left
         missing[active, l % window] = 1.0 - has_o.mean(axis=1)
+        unseen = np.zeros_like(stop)
         if cfg.unobserved_stop <= 1.0 and l >= window:
-            stop |= missing[active].mean(axis=1) >= cfg.unobserved_stop
+            unseen = missing[active].mean(axis=1) >= cfg.unobserved_stop
+        code = np.where(left, 1, np.where(stop, 2, np.where(unseen, 3, 0)))
+        stop |= unseen
+        stop_code[active[stop]] = code[stop]
         keep = ~stop
         grow_idx = active[keep]
         layer = np.full((R, F, 3), np.nan, np.float32)
@@ -339,12 +355,12 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
                 time.monotonic() - last_save >= checkpoint_seconds:
             checkpoint({"segment": np.int64(l), "tips": tips, "prev": prev, "count": count,
                         "active": active, "positions": np.stack(chunks, axis=2),
-                        "missing": missing})
+                        "missing": missing, "stop": stop_code})
             last_save = time.monotonic()
     if bar:
         bar.close()
     positions = np.stack(chunks, axis=2)             # [R, F, P, 3]
-    return positions, count
+    return positions, count, stop_code
 
 
 def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:

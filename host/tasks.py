@@ -108,10 +108,10 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
         name = chunk_name(task.lo, task.hi)
         a = folder.load(name, stamp)
         if a is None:
-            pos, count = grow_stage(volume, r.take(slice(task.lo, task.hi)), theta, conf,
-                                    config, rt, folder, stamp, name=name + ".partial",
-                                    labels=labels, flow=flow)
-            folder.save(name, stamp, {"positions": pos, "count": count})
+            pos, count, stop = grow_stage(volume, r.take(slice(task.lo, task.hi)), theta,
+                                          conf, config, rt, folder, stamp,
+                                          name=name + ".partial", labels=labels, flow=flow)
+            folder.save(name, stamp, {"positions": pos, "count": count, "stop": stop})
             folder.drop(name + ".partial")
         return {"hairs": task.hi - task.lo, "seconds": time.perf_counter() - t0,
                 "device": rt.name}
@@ -147,16 +147,19 @@ def merge(job: Job, ranges: list[tuple[int, int]], devices: list[str]) -> dict:
     F = parts[0]["positions"].shape[1]
     positions = np.full((len(r), F, P, 3), np.nan, np.float32)
     count = np.empty(len(r), np.int32)
+    stop = np.zeros(len(r), np.int8)
     for (lo, hi), p in zip(ranges, parts):
         positions[lo:hi, :, :p["positions"].shape[2]] = p["positions"]
         count[lo:hi] = p["count"]
-    folder.save("growth", hashes["growth"], {"positions": positions, "count": count})
+        stop[lo:hi] = p["stop"]
+    folder.save("growth", hashes["growth"], {"positions": positions, "count": count,
+                                             "stop": stop})
     st = _Stages(folder, hashes, lambda m: None)
     st.reused = ["maps", "volume", "roots", "growth"]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         s = conclude(capture, config, positions, count, r, ", ".join(sorted(set(devices))),
-                     {"merge": time.perf_counter() - t0}, [], st, hashes)
+                     {"merge": time.perf_counter() - t0}, [], st, hashes, stop)
         s.report["spread"] = {"ranges": ranges, "devices": devices}
         write_result(s, capture, job.out, config)
     for w in caught:

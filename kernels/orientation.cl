@@ -1,22 +1,33 @@
 /* Orientation filter bank (ALGORITHM.md, 2D orientation), one scale per launch.
  *
- * The rotated anisotropic first-derivative-of-Gaussian kernels K_theta are steered from
- * an angular-harmonic basis: K_theta = sum_m a_m(r) sin(m (phi - theta)), m odd, so
- * the response at any angle is sum_m cos(m theta) S_m - sin(m theta) C_m with S_m, C_m
- * the image correlated with a_m sin(m phi) and a_m cos(m phi). The cost is NB basis
- * correlations per pixel, whatever the number of angles K.
+ * The rotated anisotropic derivative-of-Gaussian kernels K_theta are steered from an
+ * angular-harmonic basis. The odd kernel (first derivative across the strand: edges) is
+ * K_theta = sum_m a_m(r) sin(m (phi - theta)), m odd; the even one (second derivative:
+ * lines, a strand's crest) is sum_m b_m(r) cos(m (phi - theta)), m even. Either way the
+ * response at any angle is sum_m cos(m theta) U_m - sin(m theta) V_m with U_m, V_m the
+ * image correlated with two basis functions per harmonic; the cost is NB basis
+ * correlations per pixel and parity, whatever the number of angles K.
  *
- * Per pixel: F_i = |R(theta_i)|, theta* = argmax refined by a parabola, floor-removed
- * variance, confidence = min(1/var, MAX_CONF), 0 outside the hair mask. A second scale
- * launched with COMBINE keeps, per pixel, the scale whose confidence is higher.
+ * PARITY: 1 odd, 2 even, 3 both as a quadrature pair, F = sqrt(odd^2 + even^2) (phase-
+ * free: a strand's edges and crest answer alike). Per pixel: F_i = |R(theta_i)| (or the
+ * pair's energy), theta* = argmax refined by a parabola, floor-removed variance,
+ * confidence = min(1/var, MAX_CONF), 0 outside the hair mask. A second scale launched
+ * with COMBINE keeps, per pixel, the scale whose confidence is higher.
  */
 #if !defined(RADIUS) || !defined(NTAPS) || !defined(NB) || !defined(NANGLES) || \
     !defined(LX) || !defined(LY) || !defined(PX) || !defined(RY) || !defined(MAX_CONF) || \
-    !defined(COMBINE) || !defined(MIN_RESPONSE)
-#error "orientation.cl needs -D RADIUS, NTAPS, NB, NANGLES, LX, LY, PX, RY, MAX_CONF, MIN_RESPONSE, COMBINE"
+    !defined(COMBINE) || !defined(MIN_RESPONSE) || !defined(PARITY)
+#error "orientation.cl needs -D RADIUS, NTAPS, NB, NANGLES, LX, LY, PX, RY, MAX_CONF, MIN_RESPONSE, COMBINE, PARITY"
+#endif
+#if PARITY < 1 || PARITY > 3
+#error "PARITY must be 1 (odd), 2 (even) or 3 (both)"
 #endif
 
 #define NH (NB / 2)
+#define ODD (PARITY & 1)
+#define EVEN ((PARITY & 2) >> 1)
+#define NW (NB * (ODD + EVEN))      /* weights per tap: the odd basis, then the even one */
+#define EOFF (NB * ODD)             /* where the even basis starts in a tap's weights */
 #if PX == 4
 #define VEC float4
 #define VINT int4
@@ -41,28 +52,43 @@
 #define TH (LY * RY)               /* tile height in pixels: RY rows per work-item */
 #define SPANY (TH + 2 * RADIUS)
 
-/* The response curves of PX pixels at once, F_i = |sum_m cos(m theta_i) S_m -
- * sin(m theta_i) C_m|, and their analysis: theta* (argmax and parabola), the
- * floor-removed variance and the confidence, each a vector of PX lanes. */
-inline VEC curve_at(const VEC *acc, __constant const float *trig, const int i)
+/* The response curves of PX pixels at once, R_i = sum_m cos(m theta_i) U_m -
+ * sin(m theta_i) V_m per parity, F_i = |R_i| or the pair's energy; and their analysis:
+ * theta* (argmax and parabola), the floor-removed variance and the confidence, each a
+ * vector of PX lanes. acc holds NW accumulators: the odd basis, then the even one. */
+inline VEC steer(const VEC *acc, __constant const float *trig, const int i)
 {
     VEC r = (VEC)(0.0f);
     for (int h = 0; h < NH; ++h)
         r += trig[(i * NH + h) * 2] * acc[2 * h] - trig[(i * NH + h) * 2 + 1] * acc[2 * h + 1];
-    return fabs(r);
+    return r;
+}
+
+inline VEC curve_at(const VEC *acc, __constant const float *trig,
+                    __constant const float *trig_e, const int i)
+{
+#if PARITY == 1
+    return fabs(steer(acc, trig, i));
+#elif PARITY == 2
+    return fabs(steer(acc, trig_e, i));
+#else
+    const VEC o = steer(acc, trig, i), e = steer(acc + EOFF, trig_e, i);
+    return sqrt(o * o + e * e);
+#endif
 }
 
 inline void analyse(const VEC *acc, __constant const float *trig,
+                    __constant const float *trig_e,
                     VEC *theta_out, VEC *var_out, VEC *conf_out)
 {
     /* pass 1: peak, floor, and the peak's two neighbours, tracked as the curve goes by
        (no per-angle storage: the curve is cheap to evaluate again) */
-    VEC prev = curve_at(acc, trig, NANGLES - 1), first = (VEC)(0.0f);
+    VEC prev = curve_at(acc, trig, trig_e, NANGLES - 1), first = (VEC)(0.0f);
     VEC fhi = (VEC)(-1.0f), flo = (VEC)(INFINITY), imax = (VEC)(0.0f);
     VEC fm = (VEC)(0.0f), fp = (VEC)(0.0f);
     VINT pending = (VINT)(0);
     for (int i = 0; i < NANGLES; ++i) {
-        const VEC r = curve_at(acc, trig, i);
+        const VEC r = curve_at(acc, trig, trig_e, i);
         if (i == 0) first = r;
         fp = select(fp, r, pending);
         const VINT up = isgreater(r, fhi);
@@ -84,7 +110,7 @@ inline void analyse(const VEC *acc, __constant const float *trig,
 
     VEC num = (VEC)(0.0f), den = (VEC)(0.0f);
     for (int i = 0; i < NANGLES; ++i) {
-        const VEC f = curve_at(acc, trig, i) - flo;
+        const VEC f = curve_at(acc, trig, trig_e, i) - flo;
         VEC dd = fabs((float)i * step - th);
         dd = fmin(dd, HAIROCL_PI - dd);
         num += dd * dd * f;
@@ -105,8 +131,11 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
                       __global const uchar *mask,     /* [N, H, W] labels, or 1 byte */
                       const int use_mask,
                       __global const int2 *taps,      /* [NTAPS] (dx, dy), half plane, row by row */
-                      __global const float *weights,  /* [NTAPS, NB]: S_1, C_1, S_3, C_3, ... */
-                      __constant const float *trig,   /* [NANGLES, NH, 2] cos, sin of m theta */
+                      __global const float *weights,  /* [NTAPS, NW]: odd U_1, V_1, U_3, ...;
+                                                         then even U_0, V_0, U_2, ... */
+                      __global const float *centre,   /* [NW] the centre tap's weights */
+                      __constant const float *trig,   /* [NANGLES, NH, 2] cos, sin of m theta, odd m */
+                      __constant const float *trig_e, /* the same for even m (PARITY & 2) */
                       const int W, const int H,
                       __global float *theta, __global float *variance,
                       __global float *confidence)
@@ -124,31 +153,43 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
     const int xb = gx + lx * PX, yb = gy + ly * RY;
     if (xb >= W || yb >= H) return;
 
-    VEC acc[RY][NB];
+    VEC acc[RY][NW];
     for (int r = 0; r < RY; ++r)
-        for (int b = 0; b < NB; ++b) acc[r][b] = (VEC)(0.0f);
+        for (int b = 0; b < NW; ++b) acc[r][b] = (VEC)(0.0f);
     const int cx = lx * PX + RADIUS, cy = ly * RY + RADIUS;
-    /* every basis function is odd (m odd): w(-d) = -w(d), so each tap d of the half
-       plane stands for the pair and multiplies I(x + d) - I(x - d); PX pixels of a row
-       share each weight, one vector lane each, and RY rows share each weight load */
+    /* odd basis functions have w(-d) = -w(d), even ones w(-d) = w(d): each tap d of the
+       half plane stands for the pair and multiplies I(x + d) -/+ I(x - d); PX pixels of a
+       row share each weight, one vector lane each, and RY rows share each weight load */
     for (int t = 0; t < NTAPS; ++t) {
         const int2 d = taps[t];
-        VEC v[RY];
-        for (int r = 0; r < RY; ++r)
-            v[r] = VLOAD(0, tile + (cy + r + d.y) * SPANX + cx + d.x)
-                 - VLOAD(0, tile + (cy + r - d.y) * SPANX + cx - d.x);
-        __global const float *w = weights + t * NB;
-        for (int b = 0; b < NB; ++b) {
-            const VEC wb = (VEC)(w[b]);
-            for (int r = 0; r < RY; ++r) acc[r][b] = fma(wb, v[r], acc[r][b]);
+        __global const float *w = weights + t * NW;
+        for (int r = 0; r < RY; ++r) {
+            const VEC a = VLOAD(0, tile + (cy + r + d.y) * SPANX + cx + d.x);
+            const VEC c = VLOAD(0, tile + (cy + r - d.y) * SPANX + cx - d.x);
+#if ODD
+            const VEC vo = a - c;
+            for (int b = 0; b < NB; ++b) acc[r][b] = fma((VEC)(w[b]), vo, acc[r][b]);
+#endif
+#if EVEN
+            const VEC ve = a + c;
+            for (int b = 0; b < NB; ++b)
+                acc[r][EOFF + b] = fma((VEC)(w[EOFF + b]), ve, acc[r][EOFF + b]);
+#endif
         }
     }
+#if EVEN
+    for (int r = 0; r < RY; ++r) {   /* the centre tap (even kernels only are non-zero there) */
+        const VEC v0 = VLOAD(0, tile + (cy + r) * SPANX + cx);
+        for (int b = 0; b < NB; ++b)
+            acc[r][EOFF + b] = fma((VEC)(centre[EOFF + b]), v0, acc[r][EOFF + b]);
+    }
+#endif
 
     for (int r = 0; r < RY; ++r) {
         const int y = yb + r;
         if (y >= H) break;
         VEC th, var, conf;
-        analyse(acc[r], trig, &th, &var, &conf);
+        analyse(acc[r], trig, trig_e, &th, &var, &conf);
         float ths[PX], vars[PX], confs[PX];
         VSTORE(th, 0, ths);
         VSTORE(var, 0, vars);

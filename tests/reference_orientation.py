@@ -18,9 +18,13 @@ def correlate_clamped(img: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return out
 
 
-def bank_response(img: np.ndarray, bank: FilterBank, angles: int) -> np.ndarray:
-    """F[k, y, x] = |K_theta_k * I| for every angle."""
-    return np.abs(np.stack([correlate_clamped(img, k) for k in bank.kernels(angles)]))
+def bank_response(img: np.ndarray, bank, angles: int) -> np.ndarray:
+    """F[k, y, x] = |K_theta_k * I| for every angle; for a group of banks (a quadrature
+    pair), the energy sqrt(sum over the group of (K_theta_k * I)^2)."""
+    group = [bank] if isinstance(bank, FilterBank) else list(bank)
+    sq = sum(np.stack([correlate_clamped(img, k) for k in b.kernels(angles)]) ** 2
+             for b in group)
+    return np.sqrt(sq)
 
 
 def analyse(F: np.ndarray, max_conf: float, min_response: float = 1e-4):
@@ -45,9 +49,10 @@ def analyse(F: np.ndarray, max_conf: float, min_response: float = 1e-4):
     return theta, var, conf, F.max(0)
 
 
-def orientation_reference(img: np.ndarray, banks: list[FilterBank], angles: int,
+def orientation_reference(img: np.ndarray, banks: list, angles: int,
                           max_conf: float, mask: np.ndarray | None = None):
-    """The whole bank: each scale, then the scale with the higher confidence wins."""
+    """The whole bank: each scale (a bank or a group of banks), then the scale with the
+    higher confidence wins."""
     best = None
     for b in banks:
         th, var, conf, peak = analyse(bank_response(img.astype(np.float64), b, angles), max_conf)

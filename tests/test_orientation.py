@@ -25,11 +25,15 @@ def _angle_diff(a, b):
     return np.degrees(np.minimum(d, np.pi - d))
 
 
-@pytest.mark.parametrize("angles,h,w,dtype", [(8, 45, 67, np.uint8), (17, 31, 29, np.float32),
-                                              (64, 23, 40, np.uint8)])
-def test_kernel_matches_reference(runtime, angles, h, w, dtype):
-    rng = np.random.default_rng(angles * 1000 + h)
-    cfg = OrientationConfig(angles=angles, wavelengths=[2.0, 3.0], max_confidence=50.0)
+@pytest.mark.parametrize("angles,h,w,dtype,kind", [
+    (8, 45, 67, np.uint8, "odd"), (17, 31, 29, np.float32, "odd"), (64, 23, 40, np.uint8, "odd"),
+    (8, 45, 67, np.uint8, "even"), (17, 31, 29, np.float32, "quadrature"),
+    (64, 23, 40, np.uint8, "quadrature")])
+def test_kernel_matches_reference(runtime, angles, h, w, dtype, kind):
+    rng = np.random.default_rng(angles * 1000 + h + len(kind))
+    cfg = OrientationConfig(angles=angles, wavelengths=[2.0, 3.0] if kind == "odd" else [1.0, 2.0],
+                            max_confidence=50.0, filter=kind,
+                            elongation=2.0 if kind == "odd" else 3.0)
     n = 2
     base = rng.random((n, h, w))
     # smooth random texture with a direction, plus noise: a realistic, non-degenerate curve
@@ -64,6 +68,37 @@ def test_steered_kernels_are_the_rotated_dog():
         t = -dx * np.sin(th) + dy * np.cos(th)
         exact = t / 16 * np.exp(-t ** 2 / 32 - s ** 2 / 128) * (np.hypot(dx, dy) <= b.radius)
         assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
+
+
+def test_even_kernels_are_the_rotated_second_derivative():
+    """Even harmonics steer the zero-mean second derivative of a Gaussian: within 1% (L2)
+    of the exactly rotated kernel (with its mean removed) at every angle."""
+    b = make_bank(2.0, 3.0, 3.0, 11, "even")
+    K = b.kernels(8)
+    d = np.arange(-b.radius, b.radius + 1)
+    dx, dy = np.meshgrid(d, d)
+    disc = np.hypot(dx, dy) <= b.radius
+    for k in range(8):
+        th = k * np.pi / 8
+        s = dx * np.cos(th) + dy * np.sin(th)
+        t = -dx * np.sin(th) + dy * np.cos(th)
+        exact = (t ** 2 / 4 - 1) / 4 * np.exp(-t ** 2 / 8 - s ** 2 / 72) * disc
+        exact[disc] -= exact[disc].mean()
+        assert abs(K[k][disc].sum()) < 1e-9                 # zero-mean: flat regions answer 0
+        assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
+
+
+def test_quadrature_finds_a_thin_line_crest(runtime):
+    """On one-pixel lines the odd kernel has no response on the crest; the pair has."""
+    h = w = 41
+    img = np.zeros((h, w), np.float32)
+    img[:, 20] = 1.0                                          # a vertical line, theta = 90 deg
+    for kind, want in (("odd", False), ("quadrature", True), ("even", True)):
+        cfg = OrientationConfig(angles=32, wavelengths=[1.0], elongation=3.0, filter=kind,
+                                harmonics=7)
+        m = OrientationBank(cfg, runtime)(img[None])
+        crest = _angle_diff(m.theta[0, 10:30, 20], np.full(20, np.pi / 2))
+        assert (np.median(crest) < 2.0) == want, (kind, np.median(crest))
 
 
 def test_line_angles_every_degree(runtime):

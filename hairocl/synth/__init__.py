@@ -19,10 +19,13 @@ from ..cameras import write_cameras_json
 from ..io import atomic_write_bytes, atomic_write_text, save_npz, write_png
 from .groom import STYLES, Groom, animate_frame, make_groom
 from .head import EllipsoidHead, MeshHead, write_obj
-from .render import head_view, render_view
+from .looks import LOOKS, hair_colours, look_named
+from .placed import place_groom, to_groom
+from .render import head_view, light_transmittance, render_view
 from .rig import RIGS, paper_rig, ring_rig
 
-__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "make_capture", "EllipsoidHead", "MeshHead"]
+__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "LOOKS", "make_capture", "EllipsoidHead",
+           "MeshHead"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,13 @@ class SynthSpec:
                                     # 0.3 puts neighbours 1 mm apart up to 1.9 rad apart, so they
                                     # move nearly independently; 0 is one coherent wave
     seed: int = 0
+    look: str = "classic"           # hairocl.synth.looks: classic (the presets' own) or photographic
+    groom: tuple = ()               # groom files made elsewhere (replace the generated groom)
+    units: str = "m"                # the groom's and head's units: m, cm, mm or metres per unit
+    up: str = "+z"                  # the groom's up axis and face direction
+    face: str = "-y"
+    follow: int = 0                 # follow hairs per guide strand of a groom file
+    withhold_masks: bool = False    # true masks go to groundtruth/masks/, not masks/
 
 
 PRESETS = {
@@ -59,14 +69,25 @@ def _light(head: EllipsoidHead) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def build_rig(spec: SynthSpec, head: EllipsoidHead):
-    """The cameras of a spec, aimed a little below the head centre (where hair hangs)."""
-    target = head.centre - head.up * 0.04
+def build_rig(spec: SynthSpec, head: EllipsoidHead, points: np.ndarray | None = None):
+    """The cameras of a spec, aimed a little below the head centre (where hair hangs); or,
+    given the hair's points, at their box centre with lenses wide enough to frame them."""
+    focal = None
+    if points is None:
+        target = head.centre - head.up * 0.04
+    else:
+        lo, hi = points.min(0), points.max(0)
+        target = (lo + hi) / 2
+        radius = 0.5 * float(np.linalg.norm(hi - lo))
+        distance = 0.85 if spec.rig == "paper" else 1.0
+        focal = min(1100.0 * spec.width / 640.0,
+                    0.5 * min(spec.width, spec.height) * distance / max(radius, 1e-3))
     if spec.rig == "paper":
         side = np.array([-1.0, 0.0, 0.0])  # the subject's right side (face is -y)
-        return paper_rig(target, side, head.up, spec.cameras, spec.width, spec.height)
+        return paper_rig(target, side, head.up, spec.cameras, spec.width, spec.height,
+                         focal=focal)
     if spec.rig == "ring":
-        return ring_rig(target, head.up, spec.cameras, spec.width, spec.height)
+        return ring_rig(target, head.up, spec.cameras, spec.width, spec.height, focal=focal)
     raise ValueError(f"rig '{spec.rig}' is not one of {', '.join(RIGS)}")
 
 
@@ -81,24 +102,41 @@ def _animate_job(k: int) -> np.ndarray:
 
 
 def _head_job(j: int):
-    return head_view(_JOB["cams"][j], _JOB["head"], _JOB["light"])
+    look = _JOB["look"]
+    return head_view(_JOB["cams"][j], _JOB["head"], _JOB["light"],
+                     look if look.photographic else None)
+
+
+def _shadow_job(k: int) -> np.ndarray:
+    look = _JOB["look"]
+    return light_transmittance(_JOB["pos"][:, k], look.light_dir, look.width_um * 1e-6,
+                               look.shadow).astype(np.float32)
 
 
 def _render_job(args: tuple[int, int]) -> tuple[int, int]:
     j, k = args
-    cams, hvs, pos, groom, light, spec, out = (
-        _JOB[n] for n in ("cams", "hvs", "pos", "groom", "light", "spec", "out"))
+    cams, hvs, pos, groom, light, spec, out, look = (
+        _JOB[n] for n in ("cams", "hvs", "pos", "groom", "light", "spec", "out", "look"))
     rng = np.random.default_rng([spec.seed, 7919, j, k])
+    shadow = _JOB["shadow"][k] if look.photographic else None
     img, labels = render_view(cams[j], hvs[j], pos[:, k], groom.colours, light,
-                              spec.strand_width_px, rng)
+                              spec.strand_width_px, rng, look=look, shadow=shadow)
     name = cams[j].name
     write_png(out / "images" / name / f"{k:06d}.png", img)
-    write_png(out / "masks" / name / f"{k:06d}.png", labels)
+    masks = out / ("groundtruth/masks" if spec.withhold_masks else "masks")
+    write_png(masks / name / f"{k:06d}.png", labels)
     return j, k
 
 
 def _capture_toml(spec: SynthSpec, head: EllipsoidHead, preset: str) -> str:
     fields = "\n".join(f"# {k} = {v!r}" for k, v in asdict(spec).items())
+    if spec.groom:  # as a user's capture of a real head would say: only the mesh and up
+        name = "-".join(Path(str(g)).stem for g in spec.groom[:1])
+        head_keys = "# the scalp mesh is the whole head; the capture does not say so\n"
+        return (f'name = "synth-groom-{name}-{spec.look}-s{spec.seed}"\n'
+                f'units = "m"\nup = "+z"\nfps = {spec.fps!r}\nframes = {spec.frames}\n'
+                f'scalp = "scalp.obj"\n{head_keys}cameras = "cameras.json"\n\n'
+                f'# made by hairocl.synth with:\n{fields}\n')
     return (f'name = "synth-{preset}-{spec.style}-{spec.rig}-s{spec.seed}"\n'
             f'units = "m"\nup = "+z"\nfps = {spec.fps!r}\nframes = {spec.frames}\n'
             f'scalp = "scalp.obj"\nscalp_kind = "head"\n'
@@ -112,12 +150,18 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
     """Write a synthetic capture to ``out`` and return its path.
 
     ``overrides`` replace fields of the preset's :class:`SynthSpec` (hairs, frames,
-    style, rig, cameras, width, height, seed, …). ``head_mesh`` (a path or a trimesh,
-    metres, +z up, face towards -y) replaces the ellipsoid head.
+    style, rig, cameras, width, height, seed, look, …). ``head_mesh`` (a path or a
+    trimesh, metres, +z up, face towards -y) replaces the ellipsoid head. ``groom`` (a
+    list of files, :mod:`hairocl.synth.readers`) replaces the generated groom; its head
+    mesh, in the groom's own units and axes (``units``, ``up``, ``face``), is
+    ``head_mesh``; without one an ellipsoid is fitted to its roots.
     """
     if preset not in PRESETS:
         raise ValueError(f"preset '{preset}' is not one of {', '.join(PRESETS)}")
+    if overrides.get("groom"):
+        overrides["groom"] = tuple(str(g) for g in overrides["groom"])
     spec = replace(PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None})
+    look = look_named(spec.look)
     if spec.style not in STYLES:
         raise ValueError(f"style '{spec.style}' is not one of {', '.join(STYLES)}")
     if spec.hairs < 1 or spec.frames < 1 or spec.cameras < 1:
@@ -125,13 +169,25 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
-    head = EllipsoidHead() if head_mesh is None else MeshHead(head_mesh)
-    cams = build_rig(spec, head)
-    groom: Groom = make_groom(head, spec.hairs, spec.style, spec.length, spec.segment, rng)
+    if spec.groom:
+        placed = place_groom(list(spec.groom), head_mesh, spec.units, spec.up, spec.face,
+                             spec.follow, spec.segment, spec.seed)
+        head = placed.head
+        groom: Groom = to_groom(placed, hair_colours(look, len(placed.strands), rng), rng,
+                                spec.segment)
+        pts = np.concatenate(placed.strands)
+        cams = build_rig(spec, head, pts)
+    else:
+        head = EllipsoidHead() if head_mesh is None else MeshHead(head_mesh)
+        cams = build_rig(spec, head)
+        groom = make_groom(head, spec.hairs, spec.style, spec.length, spec.segment, rng)
+        if look.photographic:
+            groom.colours = hair_colours(look, len(groom.roots), rng)
     wind = np.array([0.0, 1.0, 0.15])
     wind /= np.linalg.norm(wind)
-    light = _light(head)
-    _JOB.update(cams=cams, groom=groom, head=head, light=light, spec=spec, out=out, wind=wind)
+    light = look.light_dir if look.photographic else _light(head)
+    _JOB.update(cams=cams, groom=groom, head=head, light=light, spec=spec, out=out, wind=wind,
+                look=look)
     jobs = [(j, k) for k in range(spec.frames) for j in range(len(cams))]
     n_workers = workers or min(len(jobs), os.cpu_count() or 1)
     pool = None
@@ -155,6 +211,8 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
             pool.close()
             pool.join()
         _JOB.update(hvs=hvs, pos=pos)
+        if look.photographic:  # a second or two a frame; the render workers fork after it
+            _JOB["shadow"] = [_shadow_job(k) for k in range(spec.frames)]
         if pool:
             pool = mp.get_context("fork").Pool(n_workers)
         if progress:

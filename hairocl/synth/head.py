@@ -111,7 +111,8 @@ class MeshHead(EllipsoidHead):
     is the ellipsoid head's, about the mesh's bounding-box centre.
     """
 
-    PITCH = 1.5e-3  # m, signed-distance grid spacing
+    PITCH = 1.5e-3  # m, signed-distance grid spacing (coarser for a large mesh, below)
+    MAX_VOXELS = 12e6  # a whole body at 1.5 mm would need 60 M voxels and gigabytes
 
     def __init__(self, mesh, face=(0.0, -1.0, 0.0), up=(0.0, 0.0, 1.0)):
         import trimesh
@@ -124,6 +125,7 @@ class MeshHead(EllipsoidHead):
         lo, hi = mesh.bounds
         super().__init__(centre=(lo + hi) / 2, radii=(hi - lo) / 2,
                          face=np.asarray(face, float), up=np.asarray(up, float))
+        self.PITCH = max(self.PITCH, float(np.prod(hi - lo) / self.MAX_VOXELS) ** (1 / 3))
         vox = mesh.voxelized(self.PITCH).fill()
         occ = np.pad(vox.matrix.astype(bool), 4)
         self._origin = vox.transform[:3, 3] - 4 * self.PITCH

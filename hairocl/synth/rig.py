@@ -20,15 +20,16 @@ def _hexagon_radius(azimuth_deg: float, diameter: float) -> float:
 
 def paper_rig(target: np.ndarray, side: np.ndarray, up: np.ndarray, n: int = 12,
               width: int = 640, height: int = 480, diameter: float = 2.0,
-              heights: tuple = (-0.32, 0.0, 0.32)) -> list[Camera]:
-    """n cameras on one side of a hexagonal frame (the paper's 12 VGA Dragonflies)."""
+              heights: tuple = (-0.32, 0.0, 0.32), focal: float | None = None) -> list[Camera]:
+    """n cameras on one side of a hexagonal frame (the paper's 12 VGA Dragonflies);
+    focal in pixels (default: the paper rig's lenses, 1100 px at 640 wide)."""
     rows = 3 if n >= 9 else 2
     hs = heights if rows == 3 else (heights[0] * 0.6, heights[-1] * 0.6)
     cols = math.ceil(n / rows)
     side_az = math.degrees(math.atan2(side[1], side[0]))
     spread = 120.0
     azs = [side_az - spread / 2 + spread * (c + 0.5) / cols for c in range(cols)]
-    focal = 1100.0 * width / 640.0
+    focal = focal or 1100.0 * width / 640.0
     cams = []
     for r in range(rows):
         for c in range(cols):
@@ -44,9 +45,9 @@ def paper_rig(target: np.ndarray, side: np.ndarray, up: np.ndarray, n: int = 12,
 
 
 def ring_rig(target: np.ndarray, up: np.ndarray, n: int = 8, width: int = 640,
-             height: int = 480, radius: float = 1.0) -> list[Camera]:
+             height: int = 480, radius: float = 1.0, focal: float | None = None) -> list[Camera]:
     """n cameras all around at alternating heights, aimed at the target."""
-    focal = 1100.0 * width / 640.0
+    focal = focal or 1100.0 * width / 640.0
     cams = []
     for i in range(n):
         az = 2 * math.pi * i / n
