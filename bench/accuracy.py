@@ -57,7 +57,7 @@ GROOMS = {
 
 SETS = {
     "quick": {"grooms": ("ruby", "fibermesh", "ratboy", "wavy"), "looks": ("studio", "brown-tan"),
-              "cameras": 6, "width": 320, "height": 240, "frames": 2, "follow_scale": 0.5},
+              "cameras": 6, "width": 640, "height": 480, "frames": 2, "follow_scale": 0.5},
     "dev": {"grooms": ("ruby", "fibermesh", "ratboy", "wavy", "curly"),
             "looks": ("studio", "black", "blond", "brown-tan"),
             "cameras": 12, "width": 640, "height": 480, "frames": 4, "follow_scale": 1.0},

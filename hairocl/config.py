@@ -48,8 +48,8 @@ class SegmentConfig:
     method: str = _p("adaptive", "-", "'adaptive' (default): the HSV rule above seeds a colour "
                                       "and texture model learnt from this capture's images; "
                                       "'hsv': the rule alone (issue 14, docs/DECISIONS.md)")
-    denoise: float = _p(1.0, "px", "Gaussian blur before keying (sensor noise keys as speckle)")
-    smooth: float = _p(2.0, "px", "Gaussian smoothing of the class posteriors (label speckle)")
+    denoise: float = _p(0.6, "px", "Gaussian blur before keying (sensor noise keys as speckle)")
+    smooth: float = _p(1.0, "px", "Gaussian smoothing of the class posteriors (label speckle)")
 
 
 @dataclass

@@ -109,17 +109,23 @@ def _classify(model: ColourModel, f: np.ndarray, smooth: float) -> np.ndarray:
     return post.argmax(axis=-1).astype(np.uint8)
 
 
+REFITS = 0              # refits of the model to its own labels (1 measured worse: it drifts)
 SEED_ERODE = 2           # px: seeds keep this far from the rule's label edges
 MODEL_SAMPLES = 200_000  # pixels drawn (over the capture's first frame) to fit the model
 
 
-def _seeds(labels: np.ndarray) -> np.ndarray:
-    """The rule's labels where it is surest (eroded away from its class edges), else 255."""
+def _seeds(labels: np.ndarray, energy: np.ndarray) -> np.ndarray:
+    """The rule's labels where it is surest, else 255: away from its class edges, and for
+    skin on the smoother half of what it calls skin (lit hair passes the skin rule's colour
+    test; its texture gives it away)."""
     import cv2
     out = np.full(labels.shape, 255, np.uint8)
     k = np.ones((2 * SEED_ERODE + 1,) * 2, np.uint8)
     for c in (BACKGROUND, SKIN, HAIR):
-        out[cv2.erode((labels == c).astype(np.uint8), k) > 0] = c
+        inner = cv2.erode((labels == c).astype(np.uint8), k) > 0
+        if c == SKIN and inner.any():
+            inner &= energy <= np.median(energy[inner])
+        out[inner] = c
     return out
 
 
@@ -133,9 +139,9 @@ def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
     for im in images:
         rgb = _denoised(im, cfg.denoise)
         feats.append(features(rgb))
-        labels.append(_seeds(key_image(rgb, cfg)))
+        labels.append(_seeds(key_image(rgb, cfg), feats[-1][..., 3]))
     model = None
-    for _ in range(2):
+    for _ in range(REFITS + 1):
         xs, ys = [], []
         per = max(1, MODEL_SAMPLES // len(images))
         for f, lab in zip(feats, labels):
@@ -147,7 +153,7 @@ def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
         if not fitted.classes:
             return model
         model = fitted
-        labels = [_seeds(_classify(model, f, cfg.smooth)) for f in feats]
+        labels = [_seeds(_classify(model, f, cfg.smooth), f[..., 3]) for f in feats]
     return model
 
 

@@ -109,7 +109,8 @@ def _head_job(j: int):
 
 def _shadow_job(k: int) -> np.ndarray:
     look = _JOB["look"]
-    return light_transmittance(_JOB["pos"][:, k], look.light_dir, look.width_um * 1e-6,
+    return light_transmittance(_JOB["pos"][:, k], look.light_dir,
+                               look.width_um * 1e-6 * max(1, look.fibres),
                                look.shadow).astype(np.float32)
 
 

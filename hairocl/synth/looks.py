@@ -26,7 +26,10 @@ class Look:
     skin: tuple = (0.86, 0.60, 0.48)
     screen: tuple = (0.16, 0.55, 0.20)
     photographic: bool = True            # False: the classic wisps and shading
-    width_um: float = 70.0               # strand diameter (photographic)
+    width_um: float = 70.0               # fibre diameter (photographic)
+    fibres: int = 6                      # fibres drawn per ground-truth strand: a strand of the
+    clump_mm: float = 0.5                # truth stands for a lock of this many hairs, within this
+                                         # of it (a head has ~100,000 hairs; a groom, 5-50,000)
     light: tuple = (-0.5, -0.4, 0.75)    # towards the key light
     key: float = 1.0                     # key light intensity
     ambient: float = 0.25                # fill light, from everywhere

@@ -279,10 +279,35 @@ def _camera_faults(img: np.ndarray, look: Look, rng: np.random.Generator) -> np.
     return np.clip(np.round(srgb * 255), 0, 255).astype(np.uint8)
 
 
+def fibres(positions: np.ndarray, colours: np.ndarray, shadow: np.ndarray | None, look: Look
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Each strand as look.fibres hairs: offsets within look.clump_mm, perpendicular to the
+    strand, fixed per strand (the same in every frame and view), widening to the tip."""
+    n = max(1, look.fibres)
+    if n == 1:
+        return positions, colours, shadow
+    S, P, _ = positions.shape
+    rng = np.random.default_rng([S, P, 60013])
+    off = rng.normal(size=(S, n, 3))
+    off[:, 0] = 0.0                                   # the strand itself is one of them
+    r = look.clump_mm * 1e-3 * np.sqrt(rng.random((S, n, 1)))
+    off *= r / np.maximum(np.linalg.norm(off, axis=2, keepdims=True), 1e-12)
+    t = np.gradient(np.nan_to_num(positions), axis=1)
+    t /= np.maximum(np.linalg.norm(t, axis=2, keepdims=True), 1e-12)
+    grow = np.linspace(1.0, 2.0, P)[None, None, :, None]
+    o = off[:, :, None, :] * grow                     # [S, n, P, 3]
+    o = o - np.sum(o * t[:, None], axis=3, keepdims=True) * t[:, None]
+    pos = (positions[:, None] + o).reshape(S * n, P, 3)
+    col = np.repeat(colours, n, axis=0) * np.repeat(rng.uniform(0.85, 1.15, (S, n)).reshape(-1, 1), 1, 0)
+    sh = None if shadow is None else np.repeat(shadow, n, axis=0)
+    return pos, col, sh
+
+
 def _render_photo(cam: Camera, hv: HeadView, positions: np.ndarray, colours: np.ndarray,
                   look: Look, rng: np.random.Generator, shadow: np.ndarray | None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """A photographic look: true-width coverage, hair shading, camera faults."""
+    positions, colours, shadow = fibres(positions, colours, shadow, look)
     sm = _samples(cam, hv, positions)
     light = look.light_dir
     seg_shadow = None if shadow is None else \
