@@ -44,6 +44,22 @@ def axis_vector(spec: str | list, path: Path, key: str) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+CAPTURE_KEYS = {"name", "units", "up", "up_axis", "fps", "frames", "scalp", "scalp_kind", "face",
+                "scalp_centre", "scalp_center", "chroma", "cameras", "extrinsics"}
+WHOLE_HEAD_BALANCE = 0.2   # downward / upward facing projected area above which a mesh is a head
+
+
+def is_whole_head(mesh, up: np.ndarray) -> bool:
+    """Whether a scalp mesh is a whole head (or bust, or body) rather than the scalp alone:
+    a closed surface faces down as much as up (the chin, the jaw, under the ears); a scalp
+    cap hardly faces down at all."""
+    n = np.asarray(mesh.face_normals) @ (np.asarray(up, float) / np.linalg.norm(up))
+    a = np.asarray(mesh.area_faces)
+    upward = float(np.sum(np.clip(n, 0, None) * a))
+    downward = float(np.sum(np.clip(-n, 0, None) * a))
+    return upward > 0 and downward / upward > WHOLE_HEAD_BALANCE
+
+
 class VideoSource:
     """Exact frame access to one synchronized video: frame k is the k-th decoded frame.
 
@@ -330,6 +346,10 @@ def load_capture(path: str | Path) -> Capture:
         raise CaptureError(root, "capture folder is missing")
     toml_path = root / "capture.toml"
     s = _read_toml(toml_path)
+    unknown = sorted(set(s) - CAPTURE_KEYS)
+    if unknown:   # a typo (unit = "mm") must not silently run a millimetre capture as metres
+        raise CaptureError(toml_path, f"unknown key{'s' if len(unknown) > 1 else ''} "
+                                      f"{', '.join(unknown)} (known: {', '.join(sorted(CAPTURE_KEYS))})")
     units = s.get("units", "m")
     if units not in UNITS:
         raise CaptureError(toml_path, f"units = '{units}': expected one of {', '.join(UNITS)}")
@@ -386,9 +406,12 @@ def load_capture(path: str | Path) -> Capture:
 
     scalp_path, scalp = _load_scalp(root, s, toml_path, scale)
     _check_scalp_seen(scalp, cams, scalp_path)
-    kind = s.get("scalp_kind", "scalp")
-    if kind not in ("scalp", "head"):
-        raise CaptureError(toml_path, f"scalp_kind = '{kind}': expected 'scalp' or 'head'")
+    kind = s.get("scalp_kind", "auto")
+    if kind not in ("scalp", "head", "auto"):
+        raise CaptureError(toml_path, f"scalp_kind = '{kind}': expected 'scalp', 'head' or "
+                                      "'auto'")
+    if kind == "auto":    # most users will not know to say that their mesh is a whole head
+        kind = "head" if is_whole_head(scalp, up) else "scalp"
     face = axis_vector(s["face"], toml_path, "face") if "face" in s else None
     centre = s.get("scalp_centre", s.get("scalp_center"))
     if centre is not None:

@@ -51,7 +51,7 @@ def hair_bytes(points: np.ndarray, point_count: np.ndarray, colours: np.ndarray 
     flags = 0b00011 | (0b10000 if colours is not None else 0)   # segments, points, [colour]
     info = HAIR_INFO[:87].ljust(88, b"\0")
     head = struct.pack("<4sIII I f f 3f", b"HAIR", len(counts), n_pts, flags,
-                       0, float(thickness), 1.0, 0.5, 0.5, 0.5) + info
+                       0, float(thickness), 0.0, 0.5, 0.5, 0.5) + info
     assert len(head) == 128
     parts = [head, (counts - 1).astype("<u2").tobytes(), np.asarray(points, "<f4").tobytes()]
     if colours is not None:

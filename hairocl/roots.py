@@ -18,7 +18,7 @@ from .capture import Capture
 from .config import Config, RootsConfig
 from .errors import CaptureError
 
-HAIR = 2
+SKIN, HAIR = 1, 2
 
 
 @dataclass
@@ -81,6 +81,46 @@ def scalp_region(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
     return keep
 
 
+CRANIUM_TOP = 0.08   # m: a whole head's centre is the sphere through its top this deep
+
+
+def head_centre(mesh, up: np.ndarray) -> np.ndarray:
+    """The cranium's centre on a whole head, bust or body: the least-squares sphere through
+    the mesh's vertices within CRANIUM_TOP of its highest point (a bust's or a body's
+    bounding sphere is centred on the chest, and a cap about it takes in face and neck)."""
+    v = np.asarray(mesh.vertices, float)
+    h = v @ up
+    top = v[h >= h.max() - CRANIUM_TOP]
+    if len(top) < 10:
+        return np.asarray(mesh.bounding_sphere.primitive.center)
+    A = np.concatenate([2 * top, np.ones((len(top), 1))], axis=1)
+    sol, *_ = np.linalg.lstsq(A, np.sum(top * top, axis=1), rcond=None)
+    c = sol[:3]
+    r = np.sqrt(max(sol[3] + c @ c, 0.0))
+    lo, hi = v.min(0), v.max(0)
+    if not np.all(np.isfinite(c)) or r <= 0 or np.any(c < lo) or np.any(c > hi):
+        return np.asarray(mesh.bounding_sphere.primitive.center)
+    return c
+
+
+FACE_MIN_SKIN = 0.02   # share of candidate roots that must show skin to infer a face direction
+
+
+def infer_face(locs: np.ndarray, centre: np.ndarray, up: np.ndarray, skin: np.ndarray
+               ) -> np.ndarray | None:
+    """The face direction of a whole head whose capture does not name one: the horizontal
+    mean direction, from the centre, of the candidate roots above the centre's height that
+    their fronto-parallel camera labels skin (the face is the head's largest bare skin)."""
+    d = locs - centre
+    sel = skin & ((d @ up) > -0.3 * np.linalg.norm(d, axis=1))
+    if sel.sum() < max(5, FACE_MIN_SKIN * len(locs)):
+        return None
+    h = d[sel] - np.outer(d[sel] @ up, up)
+    h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-12)
+    f = h.mean(axis=0)
+    return f / np.linalg.norm(f) if np.linalg.norm(f) > 0.2 else None
+
+
 def heuristic_directions(sphere: np.ndarray, up: np.ndarray, face: np.ndarray | None) -> np.ndarray:
     """The paper's d0: -up below the equator, else the tangent with the most negative up
     component (at the exact pole, towards the back of the head)."""
@@ -133,9 +173,14 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
     if labels is None:
         labels = segment(capture, config)
     mesh = capture.scalp
-    centre = capture.scalp_centre if capture.scalp_centre is not None \
-        else np.asarray(mesh.bounding_sphere.primitive.center)
     up = capture.up / np.linalg.norm(capture.up)
+    whole_head = capture.scalp_kind == "head"
+    if capture.scalp_centre is not None:
+        centre = capture.scalp_centre
+    elif whole_head:
+        centre = head_centre(mesh, up)
+    else:
+        centre = np.asarray(mesh.bounding_sphere.primitive.center)
     R = _frame(up, capture.face)
     sphere = saff_kuijlaars(cfg.count) @ R          # z of the construction along up
     origins = np.broadcast_to(centre, sphere.shape)
@@ -150,7 +195,6 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
     normals = mesh.face_normals[tri]
     flip = np.sum(normals * (locs - centre), axis=1) < 0
     normals[flip] *= -1
-    keep = scalp_region(locs, centre, up, capture.face, cfg, capture.scalp_kind == "head")
     cam_of = np.full(len(locs), -1)
     best = np.full(len(locs), -np.inf)
     for j, c in enumerate(capture.cameras):
@@ -161,18 +205,23 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         ok = (z > 0) & c.in_image(uv) & (facing > 0) & (facing > best)
         best = np.where(ok, facing, best)
         cam_of = np.where(ok, j, cam_of)
-    hair = np.zeros(len(locs), bool)
+    label = np.full(len(locs), 255, np.uint8)
     for j in np.unique(cam_of[cam_of >= 0]):
         sel = cam_of == j
         c = capture.cameras[j]
         px = np.rint(c.project(locs[sel])).astype(np.int64)
         px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
         px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
-        hair[sel] = labels[j, 0][px[:, 1], px[:, 0]] == HAIR
+        label[sel] = labels[j, 0][px[:, 1], px[:, 0]]
+    hair = label == HAIR
+    face = capture.face
+    if whole_head and face is None:
+        face = infer_face(locs, centre, up, label == SKIN)
+    keep = scalp_region(locs, centre, up, face, cfg, whole_head)
     keep &= hair | ((cam_of < 0) & cfg.unfaced)
     sp = sphere[ray_idx][keep]
     pos, nrm = locs[keep], normals[keep]
-    dirs = heuristic_directions(sp, up, capture.face)
+    dirs = heuristic_directions(sp, up, face)
     observed = np.zeros(len(pos), bool)
     if cfg.initial not in ("observed", "heuristic"):
         raise ValueError(f"roots.initial = '{cfg.initial}': expected 'observed' or 'heuristic'")

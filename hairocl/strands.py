@@ -220,11 +220,13 @@ def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = N
     return (out.mean(axis=1) > cfg.stop_fraction) | (ld_new < -cfg.stop_depth).any(axis=1)
 
 
-STOP_REASONS = ("max_length", "left_volume", "hair_label", "unobserved")
+STOP_REASONS = ("max_length", "left_volume", "hair_label", "unobserved", "never_observed")
 """Why a hair stopped growing (report.json's stop_reasons; grow's stop codes index this):
 it reached growth.max_length; its tip left the hair volume (the stop rule on ld); its tip
-left what the cameras label hair (growth.hair_stop); or no two cameras saw it over the
-last growth.unobserved_length (growth.unobserved_stop)."""
+left what the cameras label hair (growth.hair_stop); no two cameras saw it over the last
+growth.unobserved_length (growth.unobserved_stop); or that happened before any camera pair
+ever saw it: nothing of it was measured, only extrapolated from its root, and it is
+dropped (a stub of exactly the window's length on the side the rig does not see)."""
 
 
 def growth_machinery(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
@@ -298,6 +300,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         chunks = list(np.moveaxis(resume["positions"], 2, 0))
         first = int(resume["segment"]) + 1
         stop_code = resume["stop"].copy() if "stop" in resume else np.zeros(R, np.int8)
+        seen = resume["seen"].copy() if "seen" in resume else np.ones(R, bool)
     else:
         tips = np.repeat(roots.positions[:, None, :], F, axis=1)
         prev = np.repeat(roots.directions[:, None, :], F, axis=1)
@@ -306,6 +309,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         active = np.arange(R)
         first = 1
         stop_code = np.zeros(R, np.int8)
+        seen = np.zeros(R, bool)                   # has any camera pair seen the hair yet
     window = max(1, int(round(cfg.unobserved_length / ls)))
     if resume is not None and "missing" in resume:
         missing = resume["missing"].copy()
@@ -333,12 +337,16 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         left = _stop(ld_new, cfg)
         stop = left | _stop(ld_new, cfg, off) if off is not None else left
         missing[active, l % window] = 1.0 - has_o.mean(axis=1)
+        seen[active] |= has_o.any(axis=1)
         unseen = np.zeros_like(stop)
         if cfg.unobserved_stop <= 1.0 and l >= window:
             unseen = missing[active].mean(axis=1) >= cfg.unobserved_stop
         code = np.where(left, 1, np.where(stop, 2, np.where(unseen, 3, 0)))
         stop |= unseen
+        never = unseen & ~seen[active]
+        code[never] = 4
         stop_code[active[stop]] = code[stop]
+        count[active[never]] = 1                   # finish() drops hairs of one point
         keep = ~stop
         grow_idx = active[keep]
         layer = np.full((R, F, 3), np.nan, np.float32)
@@ -355,7 +363,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
                 time.monotonic() - last_save >= checkpoint_seconds:
             checkpoint({"segment": np.int64(l), "tips": tips, "prev": prev, "count": count,
                         "active": active, "positions": np.stack(chunks, axis=2),
-                        "missing": missing, "stop": stop_code})
+                        "missing": missing, "stop": stop_code, "seen": seen})
             last_save = time.monotonic()
     if bar:
         bar.close()

@@ -223,3 +223,25 @@ def test_info_cli(small_capture_dir, tmp_path):
     assert r.exit_code == 0 and "cameras" in r.output
     r = CliRunner().invoke(main, ["info", str(tmp_path / "nothing")])
     assert r.exit_code != 0 and "capture folder is missing" in r.output
+
+
+@pytest.mark.parametrize("line", ['unit = "mm"', "framez = 3"])
+def test_unknown_capture_keys_are_refused(capture_copy, line):
+    """A typo must not run a millimetre capture as metres (issue 15)."""
+    toml = capture_copy / "capture.toml"
+    toml.write_text(line + "\n" + toml.read_text())
+    key = line.split()[0]
+    with pytest.raises(CaptureError, match=rf"capture.toml: unknown key {key}"):
+        hairocl.load_capture(capture_copy)
+
+
+def test_a_whole_head_mesh_is_detected_when_the_capture_does_not_say(capture_copy):
+    """scalp_kind defaults to 'auto': a closed head is a head, a cap is a scalp (issue 14)."""
+    import trimesh
+    toml = capture_copy / "capture.toml"
+    toml.write_text(toml.read_text().replace('scalp_kind = "head"\n', ""))
+    assert hairocl.load_capture(capture_copy).scalp_kind == "head"       # the synthetic ellipsoid
+    m = trimesh.load(capture_copy / "scalp.obj", force="mesh", process=False)
+    cap_faces = np.nonzero(m.triangles_center[:, 2] > m.bounds[:, 2].mean() - 0.01)[0]
+    m.submesh([cap_faces], append=True).export(capture_copy / "scalp.obj")
+    assert hairocl.load_capture(capture_copy).scalp_kind == "scalp"

@@ -90,6 +90,9 @@ def test_hair_files_read_back(result):
     for k, f in enumerate(cap.frames):
         h = read_hair(out / "hair" / f"{f:06d}.hair")
         assert h["strands"] == len(s) and "metres" in h["info"]
+        # opaque by default: readers that honour the header (opacity = 1 - transparency)
+        # must not load the strands invisible (issue 15)
+        assert h["default_transparency"] == 0.0 and not h["flags"] & 8
         assert np.array_equal(h["segments"], s.point_count - 1)
         want = np.concatenate([_valid(s, i)[k] for i in range(len(s))])
         assert np.array_equal(h["points"], want)
