@@ -86,22 +86,6 @@ def make(groom: Groom, look: str, s: dict, work: Path, seed: int = 1) -> Path:
     return path
 
 
-def with_masks(path: Path) -> Path:
-    """A sibling capture that gives the true masks (links to the same images)."""
-    given = path.with_name(path.name + "-masks")
-    if (given / "capture.toml").is_file():
-        return given
-    given.mkdir(exist_ok=True)
-    for name in os.listdir(path):
-        if name not in ("masks", "contact_sheet.png"):
-            dst = given / name
-            if not dst.exists():
-                os.symlink(path / name, dst)
-    if not (given / "masks").exists():
-        os.symlink(path / "groundtruth" / "masks", given / "masks")
-    return given
-
-
 def true_orientation(cam, positions: np.ndarray) -> np.ndarray:
     """[H, W] image angle in [0, pi) of the front-most true segment at each pixel (NaN
     where no strand falls)."""
@@ -160,7 +144,7 @@ def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
     """Reconstruct one capture at defaults (and overrides) and measure it."""
     import hairocl
     from hairocl.evaluate import evaluate
-    given = with_masks(path)
+    given = hairocl.synth.with_true_masks(path)
     cap = hairocl.load_capture(given if masks_given else path)
     truth = hairocl.load_capture(given)
     cfg = hairocl.Config().with_overrides(["run.previews=false", "run.formats=data"]

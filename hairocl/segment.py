@@ -114,18 +114,35 @@ SEED_ERODE = 2           # px: seeds keep this far from the rule's label edges
 MODEL_SAMPLES = 200_000  # pixels drawn (over the capture's first frame) to fit the model
 
 
+def _texture_split(energy: np.ndarray) -> float:
+    """Otsu's threshold of the texture energy: where textured (hair) and smooth (skin,
+    screen, clothes) pixels part."""
+    lo, hi = np.percentile(energy, [1, 99])
+    if not hi > lo:
+        return float(hi)
+    q = np.clip((energy - lo) / (hi - lo) * 255, 0, 255).astype(np.uint8)
+    import cv2
+    t, _ = cv2.threshold(q.reshape(-1, 1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return float(lo + t / 255.0 * (hi - lo))
+
+
 def _seeds(labels: np.ndarray, energy: np.ndarray) -> np.ndarray:
-    """The rule's labels where it is surest, else 255: away from its class edges, and for
-    skin on the smoother half of what it calls skin (lit hair passes the skin rule's colour
-    test; its texture gives it away)."""
+    """The rule's labels where it is surest, else 255: away from its class edges; its
+    skin only where smooth and its hair only where textured (by the foreground's texture
+    split), and textured pixels the rule calls skin as hair: lit hair passes the skin
+    rule's colour test, but its texture gives it away."""
     import cv2
     out = np.full(labels.shape, 255, np.uint8)
     k = np.ones((2 * SEED_ERODE + 1,) * 2, np.uint8)
-    for c in (BACKGROUND, SKIN, HAIR):
-        inner = cv2.erode((labels == c).astype(np.uint8), k) > 0
-        if c == SKIN and inner.any():
-            inner &= energy <= np.median(energy[inner])
-        out[inner] = c
+    inner = {c: cv2.erode((labels == c).astype(np.uint8), k) > 0
+             for c in (BACKGROUND, SKIN, HAIR)}
+    out[inner[BACKGROUND]] = BACKGROUND
+    fg = inner[SKIN] | inner[HAIR]
+    if fg.sum() < 100:
+        return out
+    t = _texture_split(energy[fg])
+    out[inner[SKIN] & (energy < t)] = SKIN
+    out[fg & (energy >= t)] = HAIR
     return out
 
 

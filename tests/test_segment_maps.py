@@ -83,3 +83,53 @@ def test_image_formats_are_accepted(capture_copy, tmp_path):
         ch = read_exr(tmp_path / "out" / "maps" / cam / "000001.exr")
         assert all(np.all(np.isfinite(v)) for v in ch.values())
         assert ch["confidence"].max() > 0
+
+
+def _close_pair_image(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Green screen, a smooth tan face and brown hair of nearly its colour (lit strands
+    as bright and as saturated as the skin), densely stranded: an image, true labels."""
+    import cv2
+    rng = np.random.default_rng(seed)
+    H, W = 120, 160
+    img = np.empty((H, W, 3), np.float32)
+    img[:] = (0.16, 0.55, 0.20)
+    lab = np.zeros((H, W), np.uint8)
+    yy, xx = np.mgrid[0:H, 0:W]
+    head = ((xx - 80) / 38.0) ** 2 + ((yy - 64) / 48.0) ** 2 < 1
+    shade = (0.8 + 0.2 * (xx - 42) / 76.0)[..., None]
+    img[head] = (np.array([0.62, 0.44, 0.32]) * shade)[head]
+    lab[head] = SKIN
+    # hair: the crown and a fall down each side, strands over a darker base of the same hue
+    hair = (((xx - 80) / 44.0) ** 2 + ((yy - 60) / 54.0) ** 2 < 1) & \
+        ((yy < 40) | (np.abs(xx - 80) > 24)) & (yy < 100)
+    brown = np.array([0.40, 0.29, 0.21])
+    strands = np.zeros((H, W, 3), np.float32)
+    strands[:] = brown * 0.7
+    for _ in range(900):
+        x0, y0 = rng.uniform(30, 130), rng.uniform(5, 60)
+        ang = np.pi / 2 + rng.normal(0, 0.35) * np.sign(x0 - 80)
+        pts = np.array([[x0 + t * np.cos(ang), y0 + t * np.sin(ang)]
+                        for t in np.linspace(0, 40, 12)], np.int32)
+        cv2.polylines(strands, [pts], False, (brown * rng.uniform(0.7, 1.55)).tolist(), 1,
+                      cv2.LINE_AA)
+    img[hair] = strands[hair]
+    lab[hair] = HAIR
+    img += rng.normal(0, 0.015, img.shape).astype(np.float32)
+    return np.clip(img, 0, 1), lab
+
+
+def test_keying_learns_a_close_hair_and_skin_pair():
+    """Brown hair on tan skin: the fixed HSV rule takes lit hair for skin; the model learnt
+    from the capture's own images (colour and oriented texture) does not (issue 14)."""
+    from hairocl.config import SegmentConfig
+    from hairocl.segment import adaptive_key, fit_model
+    imgs, labs = zip(*(_close_pair_image(s) for s in (1, 2)))
+    cfg = SegmentConfig()
+    model = fit_model(list(imgs), cfg)
+
+    def iou(pred, true):
+        a, b = pred == HAIR, true == HAIR
+        return (a & b).sum() / (a | b).sum()
+    rule = np.mean([iou(key_image(i, cfg), t) for i, t in zip(imgs, labs)])
+    learnt = np.mean([iou(adaptive_key(i, model, cfg), t) for i, t in zip(imgs, labs)])
+    assert learnt >= 0.8 and learnt > rule + 0.1, (learnt, rule)

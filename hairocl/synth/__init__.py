@@ -24,8 +24,8 @@ from .placed import place_groom, to_groom
 from .render import head_view, light_transmittance, render_view
 from .rig import RIGS, paper_rig, ring_rig
 
-__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "LOOKS", "make_capture", "EllipsoidHead",
-           "MeshHead"]
+__all__ = ["SynthSpec", "PRESETS", "STYLES", "RIGS", "LOOKS", "make_capture", "with_true_masks",
+           "EllipsoidHead", "MeshHead"]
 
 
 @dataclass(frozen=True)
@@ -231,3 +231,24 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
             pool.join()
         _JOB.clear()
     return out
+
+
+def with_true_masks(path: str | Path) -> Path:
+    """For a capture made with ``withhold_masks``: a sibling capture folder (``<name>-masks``)
+    that gives its true masks, linking to the same images and ground truth. Evaluation
+    needs it (recall counts the hair the true masks show), and so does a run with the
+    masks given beside the keying run."""
+    path = Path(path)
+    given = path.with_name(path.name + "-masks")
+    if (given / "capture.toml").is_file():
+        return given
+    if not (path / "groundtruth" / "masks").is_dir():
+        raise ValueError(f"{path}: no groundtruth/masks/ (made without withhold_masks?)")
+    given.mkdir(exist_ok=True)
+    for name in sorted(os.listdir(path)):
+        dst = given / name
+        if name not in ("masks", "contact_sheet.png") and not dst.exists():
+            os.symlink((path / name).resolve(), dst)
+    if not (given / "masks").exists():
+        os.symlink((path / "groundtruth" / "masks").resolve(), given / "masks")
+    return given

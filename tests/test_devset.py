@@ -1,0 +1,62 @@
+"""A groom nobody on this project made, rendered small and reconstructed with its masks
+withheld: keying, whole-head roots, orientation and growth together (issue 14).
+
+The groom is read from ``../shared/devset/`` (never shipped); the test is skipped where
+that folder is absent. Floors, measured at the commit that added them (4 views at
+320x240, 2 frames, look 'studio', ruby's 4,867 guides, frame 0): F1 0.574 at (3 mm, 30
+deg), length ratio 0.40, 4% stubs, keyed hair IoU 0.78 (the HSV rule alone: 0.52). The
+bank, keying and root rules before issue
+14 (`orientation.filter=odd`, wavelengths [2, 4], elongation 2, `segment.method=hsv`, the
+whole head taken for a scalp) scored F1 0.000 and length 0.02 on the same capture.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hairocl
+from hairocl.segment import segment
+
+DEVSET = Path(os.environ.get("HAIROCL_DEVSET", Path(__file__).resolve().parents[2] / "shared" / "devset"))
+RUBY = DEVSET / "ruby"
+F1_FLOOR = 0.45        # measured 0.574; the old defaults 0.000
+LENGTH_FLOOR = 0.3     # measured 0.40; the old defaults 0.02
+IOU_FLOOR = 0.70       # measured 0.78 (frame 0); the HSV rule alone 0.52
+
+
+@pytest.fixture(scope="module")
+def ruby_capture(tmp_path_factory):
+    if not (RUBY / "ruby_head.obj").is_file():
+        pytest.skip(f"no dev set at {DEVSET}")
+    out = tmp_path_factory.mktemp("devset") / "ruby"
+    hairocl.synth.make_capture(
+        out, "small", groom=[RUBY / "ruby_long_hair_16_guide.tfx",
+                             RUBY / "ruby_short_hair_16_guide.tfx"],
+        head_mesh=RUBY / "ruby_head.obj", units="0.002", up="+y", face="+z", follow=0,
+        look="studio", cameras=4, width=320, height=240, frames=2, seed=3,
+        withhold_masks=True, progress=False)
+    return out
+
+
+def test_devset_groom_reconstructs_with_masks_withheld(ruby_capture, runtime):
+    cap = hairocl.load_capture(ruby_capture)
+    assert cap.mask_paths is None and cap.scalp_kind == "head"      # detected, not told
+    truth = hairocl.load_capture(hairocl.synth.with_true_masks(ruby_capture))
+    labels = segment(cap)
+    inter = union = 0
+    for j in range(cap.n_cameras):
+        a, b = labels[j, 0] == 2, truth.mask(j, 0) == 2
+        inter, union = inter + int((a & b).sum()), union + int((a | b).sum())
+    assert inter / union >= IOU_FLOOR, inter / union
+    s = hairocl.reconstruct(cap, hairocl.Config().with_overrides(["run.previews=false"]),
+                            device=runtime, progress=False)
+    e = hairocl.evaluate(s, truth, frames=[0])
+    assert e["f1@3mm,30deg"] >= F1_FLOOR, e
+    assert e["length_ratio"] >= LENGTH_FLOOR, e
+    reasons = s.report["stop_reasons"]
+    assert sum(reasons.values()) == s.report["hairs_grown"]
+    assert np.isclose(sum(s.report["length_histogram_mm"]["counts"]), len(s))
