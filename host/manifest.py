@@ -67,6 +67,9 @@ def load_manifest(path: str | Path) -> Manifest:
     except tomllib.TOMLDecodeError as exc:
         raise ManifestError(path, f"not valid TOML ({exc})") from None
     base = path.parent
+    top_unknown = sorted(set(data) - {"retries", "capture"})
+    if top_unknown:   # 'retry = 5' must not silently run with the default
+        raise ManifestError(path, f"unknown key '{top_unknown[0]}' (known: capture, retries)")
     tables = data.get("capture")
     if not isinstance(tables, list) or not tables:
         raise ManifestError(path, "no [[capture]] tables")

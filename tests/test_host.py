@@ -70,6 +70,9 @@ def test_manifest_errors(tmp_path):
     m.write_text('[[capture]]\npath = "a"\nout = "o"\ncolour = 1\n')
     with pytest.raises(ManifestError, match="unknown key 'colour'"):
         load_manifest(m)
+    m.write_text('retry = 5\n[[capture]]\npath = "a"\nout = "o"\n')   # a typo of retries
+    with pytest.raises(ManifestError, match="m.toml: unknown key 'retry'"):
+        load_manifest(m)
     m.write_text('[[capture]]\npath = "a"\nout = "o"\n[[capture]]\npath = "b"\nout = "o"\n')
     with pytest.raises(ManifestError, match="also capture #1's"):
         load_manifest(m)
