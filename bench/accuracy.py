@@ -53,12 +53,18 @@ GROOMS = {
                     "ratboy_mohawk/Ratboy_body.tfxmesh", "m", "+y", "+z", follow=19),
     "wavy": Groom("wavy", style="wavy", hairs=20000),
     "curly": Groom("curly", style="curly", hairs=20000),
+    "long": Groom("long", style="long", hairs=20000),
+    "bangs": Groom("bangs", style="bangs", hairs=20000),
+    "ponytail": Groom("ponytail", style="ponytail", hairs=20000),
+    "sparse": Groom("sparse", style="straight", hairs=1500),
+    "dense": Groom("dense", style="straight", hairs=60000),
 }
 
 SETS = {
     "quick": {"grooms": ("ruby", "fibermesh", "ratboy", "wavy"), "looks": ("studio", "brown-tan"),
               "cameras": 6, "width": 640, "height": 480, "frames": 2, "follow_scale": 0.5},
-    "dev": {"grooms": ("ruby", "fibermesh", "ratboy", "wavy", "curly"),
+    "dev": {"grooms": ("ruby", "fibermesh", "ratboy", "wavy", "curly", "long", "bangs",
+                       "ponytail", "sparse", "dense"),
             "looks": ("studio", "black", "blond", "brown-tan"),
             "cameras": 12, "width": 640, "height": 480, "frames": 4, "follow_scale": 1.0},
 }

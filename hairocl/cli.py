@@ -69,7 +69,8 @@ def info(capture: Path) -> None:
 @click.option("--preset", type=click.Choice(["small", "paper"]), default="small", show_default=True)
 @click.option("--hairs", type=int, help="Number of strands (preset's by default).")
 @click.option("--frames", type=int, help="Number of frames.")
-@click.option("--style", type=click.Choice(["straight", "wavy", "curly"]), help="Groom style.")
+@click.option("--style", type=click.Choice(["straight", "wavy", "curly", "long", "bangs", "ponytail"]),
+              help="Groom style.")
 @click.option("--rig", type=click.Choice(["paper", "ring"]), help="Camera rig.")
 @click.option("--cameras", type=int, help="Number of cameras.")
 @click.option("--size", type=str, help="Image size WxH, e.g. 640x480.")

@@ -13,7 +13,10 @@ import numpy as np
 
 from .head import EllipsoidHead
 
-STYLES = ("straight", "wavy", "curly")
+STYLES = ("straight", "wavy", "curly", "long", "bangs", "ponytail")
+LONG = 2.2             # 'long': this many times the preset's length, hanging past the chin
+BANGS_ANGLE = 55.0     # deg: 'bangs' roots this close to the face direction comb forwards
+PONYTAIL_RADIUS = 0.012  # m: 'ponytail' strands run over the scalp to within this of the tie
 COLLISION_MARGIN = 1.5e-3  # m: strands stay this far outside the head
 
 
@@ -96,6 +99,8 @@ def make_groom(head: EllipsoidHead, n: int, style: str, length: float, segment: 
         raise ValueError(f"style '{style}' is not one of {', '.join(STYLES)}")
     roots = sample_roots(head, n, rng)
     normals = head.normal(roots)
+    if style == "long":
+        length *= LONG
     lengths = length * rng.uniform(0.75, 1.2, size=n)
     counts = np.maximum(2, np.round(lengths / segment).astype(int) + 1)
     P = int(counts.max())
@@ -108,12 +113,31 @@ def make_groom(head: EllipsoidHead, n: int, style: str, length: float, segment: 
     side /= np.linalg.norm(side, axis=1, keepdims=True)
 
     base = normals * 0.35 + _downhill(head, roots, normals)
+    front = np.zeros(n, bool)
+    if style == "bangs":  # the front of the scalp combed forwards and down over the forehead
+        d = roots - head.centre
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        front = np.degrees(np.arccos(np.clip(d @ head.face, -1, 1))) < BANGS_ANGLE
+        base[front] = head.face * 0.9 + normals[front] * 0.4 - up * 0.3
     base /= np.linalg.norm(base, axis=1, keepdims=True)
+    tie = head.centre - head.face * head.radii[1] * 1.02 + up * head.radii[2] * 0.1
     p = head.push_out(roots + normals * 1e-4, COLLISION_MARGIN * 0.2)
     tangents = np.full((n, P - 1, 3), np.nan)
+    tied = np.zeros(n, bool)
     for i in range(P - 1):
         s = i * segment
-        t = _style_tangent(base, style, s, phase, side, amp)
+        t = _style_tangent(base, "straight" if style in ("long", "bangs", "ponytail") else style,
+                           s, phase, side, amp)
+        if style == "ponytail":   # over the scalp to the tie, then down as one tail
+            to_tie = tie - p
+            dist = np.linalg.norm(to_tie, axis=1)
+            tied |= dist < PONYTAIL_RADIUS
+            nrm = head.normal(p)
+            over = to_tie - np.sum(to_tie * nrm, axis=1, keepdims=True) * nrm * 0.7
+            over /= np.maximum(np.linalg.norm(over, axis=1, keepdims=True), 1e-12)
+            tail = -up + 0.25 * (p - tie) / np.maximum(dist, 1e-6)[:, None] - head.face * 0.3
+            tail /= np.linalg.norm(tail, axis=1, keepdims=True)
+            t = np.where(tied[:, None], tail, over)
         q = p + segment * t
         for _ in range(3):  # keep the new point off the head, at the same distance
             q = head.push_out(q, COLLISION_MARGIN * min(1.0, (i + 1) / 3))
