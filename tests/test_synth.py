@@ -137,3 +137,25 @@ def test_strand_phase_sets_how_together_neighbours_move():
         m = (b - a)[np.arange(len(tips)), tips]                          # tip motion [S, 3]
         rel[phase] = np.linalg.norm(m - m[nb], axis=1).mean() / np.linalg.norm(m, axis=1).mean()
     assert rel[0.0] < 0.5 * rel[0.3], rel
+
+
+def test_styles_long_bangs_ponytail():
+    """The styles the dev set lacked: long hair is longer, bangs comb forwards over the
+    forehead, a ponytail gathers its strands at one tie behind the head."""
+    from hairocl.synth import EllipsoidHead
+    from hairocl.synth.groom import PONYTAIL_RADIUS, make_groom
+    head = EllipsoidHead()
+    made = {s: make_groom(head, 300, s, 0.14, 2e-3, np.random.default_rng(2))
+            for s in ("straight", "long", "bangs", "ponytail")}
+    assert np.median(made["long"].point_count) > 1.8 * np.median(made["straight"].point_count)
+
+    def points(g):
+        d = np.nan_to_num(g.tangents) * g.segment_length
+        return g.roots[:, None] + np.concatenate([np.zeros_like(d[:, :1]), np.cumsum(d, 1)], 1)
+    d = made["straight"].roots - head.centre
+    front = (d / np.linalg.norm(d, axis=1, keepdims=True)) @ head.face > np.cos(np.radians(45))
+    forward = lambda g: np.mean((points(g)[front, 15] - g.roots[front]) @ head.face)  # noqa: E731
+    assert forward(made["bangs"]) > forward(made["straight"]) + 0.01   # 1 cm further forward
+    tie = head.centre - head.face * head.radii[1] * 1.02 + head.up * head.radii[2] * 0.1
+    near = np.linalg.norm(points(made["ponytail"]) - tie, axis=2).min(axis=1)
+    assert np.mean(near < 2 * PONYTAIL_RADIUS) > 0.9

@@ -99,7 +99,7 @@ def make_groom(head: EllipsoidHead, n: int, style: str, length: float, segment: 
         raise ValueError(f"style '{style}' is not one of {', '.join(STYLES)}")
     roots = sample_roots(head, n, rng)
     normals = head.normal(roots)
-    if style == "long":
+    if style in ("long", "ponytail"):   # a tail needs hair long enough to reach the tie
         length *= LONG
     lengths = length * rng.uniform(0.75, 1.2, size=n)
     counts = np.maximum(2, np.round(lengths / segment).astype(int) + 1)
@@ -118,7 +118,8 @@ def make_groom(head: EllipsoidHead, n: int, style: str, length: float, segment: 
         d = roots - head.centre
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         front = np.degrees(np.arccos(np.clip(d @ head.face, -1, 1))) < BANGS_ANGLE
-        base[front] = head.face * 0.9 + normals[front] * 0.4 - up * 0.3
+        base[front] = head.face * 0.9 + normals[front] * 0.4 - up * 0.1
+        droop[front] *= 0.5           # combed forwards, they fall later
     base /= np.linalg.norm(base, axis=1, keepdims=True)
     tie = head.centre - head.face * head.radii[1] * 1.02 + up * head.radii[2] * 0.1
     p = head.push_out(roots + normals * 1e-4, COLLISION_MARGIN * 0.2)
