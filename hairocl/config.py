@@ -141,6 +141,8 @@ class GrowthConfig:
                    "(ALGORITHM.md's: a share of frames or a depth out); with the unobserved "
                    "stop and alpha4 = 3 the paper's rule measured better (docs/DECISIONS.md)")
     stop_fraction: float = _p(0.3, "1", "band rule: stop when more than this share of frames is out")
+    out_tolerance: float = _p(0.0, "m", "a tip counts as out of the volume when ld is below minus "
+                                        "this (0: the paper's ld < 0)")
     stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside")
     hair_stop: float = _p(0.5, "1", "a tip also counts as out in a frame when fewer than this "
                                     "share of the cameras seeing it label it hair (the hull holds "

@@ -209,8 +209,9 @@ def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: 
 
 def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = None
           ) -> np.ndarray:
-    """Which hairs stop: the paper's any-frame-out rule, or the band rule (ALGORITHM.md)."""
-    out = ld_new < 0
+    """Which hairs stop: the paper's any-frame-out rule, or the band rule (ALGORITHM.md);
+    a tip is out when ld < -growth.out_tolerance."""
+    out = ld_new < -cfg.out_tolerance
     if off_hair is not None:
         out = out | off_hair
     if cfg.stop == "paper":
