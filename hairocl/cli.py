@@ -234,6 +234,8 @@ def export(out: Path, formats, frame_spec, max_noise, dest) -> None:
         frames = parse_frames(frame_spec, s.n_frames)
     except ValueError as exc:
         _fail(str(exc))
+    if max_noise is not None and not max_noise >= 0:   # NaN fails this too
+        _fail(f"--max-noise {max_noise}: expected a number >= 0 (E_N is never negative)")
     if max_noise is not None:
         s = s.select(s.noise <= max_noise)
         s.report.update({"noise_threshold": max_noise, "hairs_kept": len(s)})
@@ -261,6 +263,7 @@ def evaluate(out: Path, capture: Path, json_path, frame_list) -> None:
     import json
     from .capture import load_capture
     from .evaluate import evaluate as measure
+    from .io import atomic_write_text
     from .strands import load_strands
     try:
         cap = load_capture(capture)
@@ -283,7 +286,10 @@ def evaluate(out: Path, capture: Path, json_path, frame_list) -> None:
     for k, v in res.items():
         click.echo(f"{k:24s} {v:.4g}" if isinstance(v, float) else f"{k:24s} {v}")
     if json_path:
-        Path(json_path).write_text(json.dumps(res, indent=1) + "\n")
+        try:
+            atomic_write_text(Path(json_path), json.dumps(res, indent=1) + "\n")
+        except OSError as exc:
+            _fail(f"--json {json_path}: cannot write it ({exc.strerror or exc})")
 
 
 @main.command()

@@ -196,13 +196,12 @@ def parse_frames(spec: str | None, n_frames: int) -> list[int]:
     for part in str(spec).split(","):
         part = part.strip()
         try:
-            if "-" in part:
-                a, b = (int(v) for v in part.split("-", 1))
-                out.extend(range(a, b + 1))
-            else:
-                out.append(int(part))
+            a, b = (int(v) for v in part.split("-", 1)) if "-" in part else (int(part),) * 2
         except ValueError:
             raise ValueError(f"frames '{spec}': expected e.g. 0-29 or 0,5,10") from None
+        if b < a:
+            raise ValueError(f"frames '{spec}': the range {part} is reversed (write {b}-{a})")
+        out.extend(range(a, b + 1))
     bad = [f for f in out if not 0 <= f < n_frames]
     if bad or not out:
         raise ValueError(f"frames '{spec}': the strands have frames 0..{n_frames - 1}")

@@ -401,8 +401,12 @@ def _check_occupancy(capture: Capture, occ: np.ndarray, labels: np.ndarray) -> N
             continue
         empty = [capture.cameras[j].name for j in range(capture.n_cameras)
                  if not np.any(labels[j, k] > 0)]
-        who = f"camera '{empty[0]}' has an empty silhouette" if empty else \
-            "the silhouettes do not intersect (check the calibration)"
+        if empty:
+            who = f"camera '{empty[0]}' has an empty silhouette"
+        elif capture.n_cameras < 2:
+            who = f"a visual hull needs at least two cameras, the capture has {capture.n_cameras}"
+        else:
+            who = "the silhouettes do not intersect (check the calibration)"
         path = capture.image_path(0, k) or capture.path
         raise CaptureError(path, f"frame {capture.frames[k]}: the visual hull is empty: {who}")
 

@@ -151,6 +151,31 @@ def test_export_rethresholds_without_recomputing(result, tmp_path):
     assert r.exit_code == 2 and "frames 0..3" in r.output
 
 
+@pytest.mark.parametrize("args,says", [
+    (["--max-noise", "-1"], "--max-noise -1.0: expected a number >= 0"),
+    (["--max-noise", "nan"], "--max-noise nan: expected a number >= 0"),
+    (["--frames", "1-0"], "the range 1-0 is reversed"),
+])
+def test_export_refuses_bad_arguments(result, tmp_path, args, says):
+    """Issue 15: a negative or NaN threshold wrote 0-hair files; a reversed range said
+    only 'expected e.g. 0-29'."""
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    cap, s, out = result
+    r = CliRunner().invoke(main, ["export", str(out), "--to", str(tmp_path / "x"), *args])
+    assert r.exit_code == 2 and says in r.output, r.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_evaluate_json_into_a_folder_is_one_clear_error(result, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    cap, s, out = result
+    r = CliRunner().invoke(main, ["evaluate", str(out), str(cap.path), "--frames", "0",
+                                  "--json", str(tmp_path)])
+    assert r.exit_code == 2 and "--json" in r.output and "Traceback" not in r.output, r.output
+
+
 def test_second_run_skips_and_a_change_redoes(result, tmp_path):
     cap, s, out = result
     mine = tmp_path / "out"

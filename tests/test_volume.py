@@ -189,3 +189,19 @@ def test_empty_silhouette_is_refused(small_volume):
     labels[2, 1] = 0
     with pytest.raises(CaptureError, match=r"frame 1: .*camera 'cam02'"):
         carve(cap, labels)
+
+
+def test_one_camera_is_told_that_two_are_needed(capture_copy, runtime):
+    """Issue 15: with one camera the empty hull blamed the calibration."""
+    import json
+    p = capture_copy / "cameras.json"
+    cams = json.loads(p.read_text())
+    p.write_text(json.dumps(cams[:1]))
+    for extra in cams[1:]:
+        import shutil
+        shutil.rmtree(capture_copy / "images" / extra["name"])
+        shutil.rmtree(capture_copy / "masks" / extra["name"])
+    cap = hairocl.load_capture(capture_copy)
+    from hairocl.segment import segment
+    with pytest.raises(hairocl.CaptureError, match="needs at least two cameras, the capture has 1"):
+        hairocl.carve(cap, segment(cap), device=runtime)
