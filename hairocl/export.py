@@ -160,11 +160,22 @@ def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
         curves.CreateWidthsAttr(Vt.FloatArray.FromNumpy(np.full(total, width, np.float32)))
         curves.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
         pts = curves.CreatePointsAttr()
+        vel = curves.CreateVelocitiesAttr()
         lo = np.full(3, np.inf)
         hi = np.full(3, -np.inf)
+        F = positions.shape[1]
         for k, t in zip(frames, times):
             p = _hair_points(positions, point_count, k)
             pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(p)), Usd.TimeCode(t))
+            # velocities (units per second, as USD wants) by central differences of the
+            # frames on either side, one-sided at the ends: motion blur between samples
+            a, b = max(k - 1, 0), min(k + 1, F - 1)
+            if b > a:
+                dt = (float(frame_numbers[b]) - float(frame_numbers[a])) / float(fps)
+                v = (_hair_points(positions, point_count, b)
+                     - _hair_points(positions, point_count, a)) / dt
+                vel.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(v, np.float32)),
+                        Usd.TimeCode(t))
             if len(p):
                 lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
         if np.all(np.isfinite(lo)):

@@ -83,6 +83,12 @@ def test_usd_holds_every_frame(result):
         assert np.array_equal(got, want)
     col = np.array(UsdGeom.PrimvarsAPI(curves).GetPrimvar("displayColor").Get())
     assert col.shape == (len(cnt), 3)
+    # velocities per time sample (issue 15: motion blur), units per second
+    vel = curves.GetVelocitiesAttr()
+    assert vel.GetTimeSamples() == [float(f) for f in cap.frames]
+    p0, p1 = (np.array(attr.Get(Usd.TimeCode(f))) for f in cap.frames[:2])
+    v0 = np.array(vel.Get(Usd.TimeCode(cap.frames[0])))
+    assert np.allclose(v0, (p1 - p0) * cap.fps / (cap.frames[1] - cap.frames[0]), atol=1e-4)
 
 
 def test_hair_files_read_back(result):
