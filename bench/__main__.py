@@ -46,14 +46,16 @@ def bench_orientation(size: str, device) -> list[dict]:
     bank = OrientationBank(cfg, device)
     t_ours, spread = timed(lambda: bank(imgs), repeats=3)
     px = n * shape[0] * shape[1]
-    kernels = [b.kernels(cfg.angles).astype(np.float32) for b in bank.banks]
+    kernels = [[b.kernels(cfg.angles).astype(np.float32) for b in group]
+               for group in bank.banks]          # per scale: one bank, or a quadrature pair
 
-    def peer():  # the same bank with cv2.filter2D: K angles x 2 scales, argmax, better scale
+    def peer():  # the same bank with cv2.filter2D: K angles x scales, argmax, better scale
         for im in imgs:
             best_peak = best_arg = None
-            for ks in kernels:
-                F = np.stack([np.abs(cv2.filter2D(im, -1, k, borderType=cv2.BORDER_REPLICATE))
-                              for k in ks])
+            for group in kernels:
+                F = np.sqrt(sum(np.stack([cv2.filter2D(im, -1, k,
+                                                       borderType=cv2.BORDER_REPLICATE) ** 2
+                                          for k in ks]) for ks in group))
                 arg, peak = F.argmax(0), F.max(0) - F.min(0)
                 if best_peak is None:
                     best_peak, best_arg = peak, arg
@@ -62,15 +64,17 @@ def bench_orientation(size: str, device) -> list[dict]:
                     best_arg = np.where(win, arg, best_arg)
                     best_peak = np.where(win, peak, best_peak)
     t_peer, _ = timed(peer, repeats=1, warmup=0)
-    taps = sum(len(b.taps) for b in bank.banks)
+    taps = sum(len(g[0].taps) for g in bank.banks)
     nb = 2 * cfg.harmonics
-    # per pixel and scale: half the taps (mirror pairs) x (1 subtraction + NB FMAs), then
-    # the curve twice (argmax, variance) at NB FMAs per angle plus ~8 flops of analysis
-    flops = sum(len(b.taps) // 2 * (1 + 2 * nb) for b in bank.banks) \
-        + len(bank.banks) * cfg.angles * (2 * 2 * nb + 8)
+    # per pixel, scale and parity: half the taps (mirror pairs) x (1 add + NB FMAs), then
+    # the curve twice (argmax, variance) at NB FMAs per angle and parity plus ~8 flops of
+    # analysis (and the pair's energy, 3 more)
+    flops = sum(len(g) * len(g[0].taps) // 2 * (1 + 2 * nb) for g in bank.banks) \
+        + sum(cfg.angles * (2 * (2 * nb * len(g) + 3 * (len(g) - 1)) + 8) for g in bank.banks)
     dev = bank.rt.name
     peak = _peak_flops(bank.rt)
     params = {"angles": cfg.angles, "wavelengths": cfg.wavelengths, "elongation": cfg.elongation,
+              "filter": cfg.filter,
               "harmonics": cfg.harmonics, "images": n, "shape": list(shape), "taps": taps}
     recs = [
         {"stage": "orientation", "metric": "throughput", "unit": "Mpixel/s",
