@@ -124,12 +124,14 @@ def _up_rotation(up: np.ndarray) -> tuple[str, np.ndarray | None]:
 def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
               root_index: np.ndarray, noise: np.ndarray, frames: Sequence[int],
               frame_numbers: Sequence[int], fps: float = 30.0, up: Iterable[float] = (0, 0, 1),
-              width: float = DEFAULT_WIDTH) -> Path:
+              width: float = DEFAULT_WIDTH, scalp=None) -> Path:
     """strands.usdc: /Hair (default prim, Xform) / Strands, one linear BasisCurves.
 
     curveVertexCounts and widths (diameters) are fixed; points are time-sampled at each
     frame's number, with the stage's start and end time codes and frames per second.
     Per-hair primvars: displayColor (the previews' colours), hairocl:rootIndex, hairocl:noise.
+    With a scalp mesh (the capture's), /Hair/Scalp holds it, so that a DCC's hair tools
+    have a surface to attach the curves to.
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
     path = Path(path)
@@ -188,6 +190,14 @@ def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
                           UsdGeom.Tokens.uniform).Set(Vt.IntArray.FromNumpy(np.asarray(root_index, np.int32)))
         api.CreatePrimvar("hairocl:noise", Sdf.ValueTypeNames.FloatArray,
                           UsdGeom.Tokens.uniform).Set(Vt.FloatArray.FromNumpy(np.asarray(noise, np.float32)))
+        if scalp is not None:
+            mesh = UsdGeom.Mesh.Define(stage, "/Hair/Scalp")
+            f = np.asarray(scalp.faces, np.int32)
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(
+                np.ascontiguousarray(scalp.vertices, np.float32)))
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.ravel()))
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         stage.GetRootLayer().Save()
         del stage
         os.chmod(tmp, FILE_MODE)

@@ -296,7 +296,7 @@ def write_result(strands: Strands, capture: Capture, out: str | Path, config: Co
         except ValueError:
             pass
     t0 = time.perf_counter()
-    strands.save(out, formats=fm, report=False)
+    strands.save(out, formats=fm, report=False, scalp=capture.scalp)
     config.save(out / "config.toml")
     written = {"formats": time.perf_counter() - t0}
     if config.run.previews and len(strands):

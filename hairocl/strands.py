@@ -71,9 +71,10 @@ class Strands:
                        dict(self.report), self.frames_numbered()[f], self.fps, self.up)
 
     def save(self, out: str | Path, formats: tuple = FORMATS, frames: list[int] | None = None,
-             report: bool = True) -> Path:
+             report: bool = True, scalp=None) -> Path:
         """Write the result folder (DESIGN.md): strands.npz, strands.usdc, hair/, strands.ply,
-        report.json; each file atomically. frames limits USD and HAIR to some frames."""
+        report.json; each file atomically. frames limits USD and HAIR to some frames; scalp
+        (a trimesh, the capture's) goes into the USD beside the curves."""
         from .export import write_hair, write_ply, write_usd
         out = Path(out)
         frames = list(range(self.n_frames)) if frames is None else list(frames)
@@ -87,7 +88,7 @@ class Strands:
                      up=np.asarray(self.up, np.float64))
         if "usd" in formats:
             write_usd(out / "strands.usdc", self.positions, self.point_count, self.root_index,
-                      self.noise, frames, nums, self.fps, self.up)
+                      self.noise, frames, nums, self.fps, self.up, scalp=scalp)
         if "hair" in formats:
             write_hair(out / "hair", self.positions, self.point_count, self.root_index, frames,
                        nums)

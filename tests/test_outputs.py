@@ -83,6 +83,9 @@ def test_usd_holds_every_frame(result):
         assert np.array_equal(got, want)
     col = np.array(UsdGeom.PrimvarsAPI(curves).GetPrimvar("displayColor").Get())
     assert col.shape == (len(cnt), 3)
+    scalp = UsdGeom.Mesh(stage.GetPrimAtPath("/Hair/Scalp"))       # a surface for hair tools
+    assert len(scalp.GetPointsAttr().Get()) == len(cap.scalp.vertices)
+    assert len(scalp.GetFaceVertexCountsAttr().Get()) == len(cap.scalp.faces)
     # velocities per time sample (issue 15: motion blur), units per second
     vel = curves.GetVelocitiesAttr()
     assert vel.GetTimeSamples() == [float(f) for f in cap.frames]
