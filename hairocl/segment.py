@@ -109,6 +109,8 @@ def _classify(model: ColourModel, f: np.ndarray, smooth: float) -> np.ndarray:
     return post.argmax(axis=-1).astype(np.uint8)
 
 
+SKIN_MIN_SHARE = 0.1    # skin seeds under this share of the foreground's ...
+SKIN_SMOOTHER = 1.5     # ... and not this much smoother than hair (feature units): no skin class
 REFITS = 0              # refits of the model to its own labels (1 measured worse: it drifts)
 SEED_ERODE = 2           # px: seeds keep this far from the rule's label edges
 MODEL_SAMPLES = 200_000  # pixels drawn (over the capture's first frame) to fit the model
@@ -146,6 +148,18 @@ def _seeds(labels: np.ndarray, energy: np.ndarray) -> np.ndarray:
     return out
 
 
+def _no_skin(energy: np.ndarray, seeds: np.ndarray) -> bool:
+    """Whether what the rule's seeds call skin is lit hair: few of them (under
+    SKIN_MIN_SHARE of the foreground's seeds) and not clearly smoother than the hair seeds
+    (median texture energy less than SKIN_SMOOTHER below theirs). A head seen mostly from
+    behind then learns no skin class (a built-in wavy groom: hair IoU 0.68 -> 0.95)."""
+    skin, hair = energy[seeds == SKIN], energy[seeds == HAIR]
+    if not len(skin) or not len(hair):
+        return False
+    return len(skin) < SKIN_MIN_SHARE * (len(skin) + len(hair)) and \
+        np.median(hair) - np.median(skin) < SKIN_SMOOTHER
+
+
 def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
               ) -> ColourModel | None:
     """The colour and texture model of these images: fitted to the rule's seeds, then
@@ -166,7 +180,10 @@ def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
             pick = rng.choice(ok, size=min(per, len(ok)), replace=False) if len(ok) else ok
             xs.append(f.reshape(-1, f.shape[-1])[pick])
             ys.append(lab.ravel()[pick])
-        fitted = ColourModel(np.concatenate(xs), np.concatenate(ys))
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        if _no_skin(x[:, 3], y):
+            y = np.where(y == SKIN, 255, y)
+        fitted = ColourModel(x, y)
         if not fitted.classes:
             return model
         model = fitted
