@@ -11,7 +11,10 @@ def test_paper_defaults():
     c = Config()
     assert c.growth.segment_length == pytest.approx(0.8e-3)
     assert c.growth.r0 == pytest.approx(20e-3)
-    assert c.orientation.wavelengths == [2.0, 4.0]
+    # the one departure here (issue 14, docs/DECISIONS.md "Orientation filter"): the paper's
+    # lambda = 2, 4 read as the across-strand sigma was twice too coarse for strands under a
+    # pixel; sigma 1 and 2 of a quadrature pair halved the orientation error
+    assert c.orientation.wavelengths == [1.0, 2.0] and c.orientation.filter == "quadrature"
     assert c.growth.distance == "chord" and c.growth.stop == "paper"
     # directions over the whole sphere: 10,000 give 3,414 roots on the paper rig, nearer the
     # paper's 5,000 grown fibres than 5,000 directions (1,689 roots) were
