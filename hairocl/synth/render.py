@@ -298,7 +298,7 @@ def fibres(positions: np.ndarray, colours: np.ndarray, shadow: np.ndarray | None
     o = off[:, :, None, :] * grow                     # [S, n, P, 3]
     o = o - np.sum(o * t[:, None], axis=3, keepdims=True) * t[:, None]
     pos = (positions[:, None] + o).reshape(S * n, P, 3)
-    col = np.repeat(colours, n, axis=0) * np.repeat(rng.uniform(0.85, 1.15, (S, n)).reshape(-1, 1), 1, 0)
+    col = np.repeat(colours, n, axis=0) * rng.uniform(0.85, 1.15, (S * n, 1))
     sh = None if shadow is None else np.repeat(shadow, n, axis=0)
     return pos, col, sh
 
