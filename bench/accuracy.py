@@ -17,7 +17,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +39,6 @@ class Groom:
     follow: int = 0
     style: str | None = None            # a built-in style instead of files
     hairs: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 # units: ruby is about 2 mm a unit (a 70-unit root cap), fibermesh about 1.3 mm (its

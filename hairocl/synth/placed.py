@@ -166,9 +166,9 @@ def place_groom(files: list[str | Path], head_mesh: str | Path | None = None,
     layer = layer[keep]
     if not strands:
         raise GroomError(files[0], "every strand has zero length")
-    # move the hair to the world's head position: its roots' box centre, less a half-head
+    # move the hair to the world's head position: its roots' box centre at the head centre
     roots = np.array([s[0] for s in strands])
-    shift = WORLD_CENTRE - (roots.min(0) + roots.max(0)) / 2 + np.array([0, 0, 0.0])
+    shift = WORLD_CENTRE - (roots.min(0) + roots.max(0)) / 2
     strands = [s + shift for s in strands]
     if mesh is not None:
         mesh.vertices = np.asarray(mesh.vertices) + shift
