@@ -145,8 +145,10 @@ def hair_iou(labels: np.ndarray, given) -> float:
 
 
 def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
-            overrides: list[str], device=None) -> dict:
-    """Reconstruct one capture at defaults (and overrides) and measure it."""
+            overrides: list[str], device=None, reuse: bool = False) -> dict:
+    """Reconstruct one capture at defaults (and overrides) and measure it. ``reuse`` keeps
+    the run folder's hash-stamped stages, so an ablation of later stages' parameters
+    recomputes only what they change."""
     import hairocl
     from hairocl.evaluate import evaluate
     given = hairocl.synth.with_true_masks(path)
@@ -156,7 +158,9 @@ def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
                                           + list(overrides))
     out = work / "runs" / f"{path.name}-{'masks' if masks_given else 'keyed'}"
     if out.exists():
-        shutil.rmtree(out)
+        for f in out.iterdir():
+            if not (reuse and f.name == "stages"):
+                shutil.rmtree(f) if f.is_dir() else f.unlink()
     t0 = time.perf_counter()
     strands = hairocl.reconstruct(cap, cfg, device=device, progress=False, out=out)
     seconds = time.perf_counter() - t0
@@ -172,7 +176,8 @@ def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
            "keying_hair_iou": 1.0 if masks_given else hair_iou(labels, truth),
            "stop_reasons": rep.get("stop_reasons"), "roots": rep.get("roots"),
            "seconds": seconds, "overrides": list(overrides)}
-    shutil.rmtree(out / "stages", ignore_errors=True)
+    if not reuse:
+        shutil.rmtree(out / "stages", ignore_errors=True)
     return rec
 
 
@@ -203,6 +208,9 @@ def main(argv=None) -> int:
     ap.add_argument("--masks", choices=("both", "keyed", "given"), default="both")
     ap.add_argument("--set-param", dest="overrides", action="append", default=[],
                     help="section.key=value for every run (an ablation row), repeatable")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep each run folder's stages: an ablation of roots or growth "
+                         "parameters then skips the maps and the volume")
     ap.add_argument("--device")
     a = ap.parse_args(argv)
     s = SETS[a.set_name]
@@ -218,7 +226,7 @@ def main(argv=None) -> int:
         for look in looks:
             path = make(GROOMS[g], look, s, a.work)
             for given in modes:
-                rec = run_one(path, given, g, look, a.work, a.overrides, a.device)
+                rec = run_one(path, given, g, look, a.work, a.overrides, a.device, a.reuse)
                 recs.append(rec)
                 print(f"{rec['capture']:36} {'given' if given else 'keyed'}  "
                       f"F1 {rec['f1@3mm,30deg']:.3f}  length {rec['length_ratio']:.2f}  "

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,75 +23,141 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
-def _p(default: Any, unit: str, doc: str):
-    """A parameter field with its unit and a note on where its value comes from."""
+def _p(default: Any, unit: str, doc: str, *, lo: float | None = None, gt: float | None = None,
+       hi: float | None = None, choices: tuple | None = None, check=None):
+    """A parameter field with its unit, a note on where its value comes from, and what it
+    may be: ``lo`` <= value (``gt`` < value) <= ``hi`` (for a list, each item, and the list
+    not empty), one of ``choices``, or ``check(value)`` raising ValueError. Numbers must
+    also be finite. ``Config.set`` reads these declarations (``check_value``)."""
+    meta = {"unit": unit, "doc": doc, "lo": lo, "gt": gt, "hi": hi, "choices": choices,
+            "check": check}
     if isinstance(default, (list, dict)):
-        return field(default_factory=lambda: json.loads(json.dumps(default)),
-                     metadata={"unit": unit, "doc": doc})
-    return field(default=default, metadata={"unit": unit, "doc": doc})
+        return field(default_factory=lambda: json.loads(json.dumps(default)), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _range_fault(v: float, meta) -> str | None:
+    """What is wrong with the number v against a field's declared range, or None."""
+    if not math.isfinite(v):
+        return "must be a finite number"
+    lo, gt, hi = meta.get("lo"), meta.get("gt"), meta.get("hi")
+    if gt is not None and not v > gt:
+        return f"must be above {gt:g}"
+    if lo is not None and v < lo:
+        return f"must be at least {lo:g}"
+    if hi is not None and v > hi:
+        return f"must be at most {hi:g}"
+    return None
+
+
+def check_value(name: str, value: Any, meta) -> None:
+    """Raise ValueError saying what is wrong with ``value`` for the parameter ``name``."""
+    fault = None
+    if isinstance(value, bool):
+        pass
+    elif isinstance(value, (int, float)):
+        fault = _range_fault(float(value), meta)
+    elif isinstance(value, list):
+        if not value:
+            fault = "must not be empty"
+        for v in value:
+            fault = fault or _range_fault(float(v), meta)
+    choices = meta.get("choices")
+    if fault is None and choices is not None and value not in choices:
+        fault = f"expected one of {', '.join(map(str, choices))}"
+    if fault is None and meta.get("check") is not None:
+        try:
+            meta["check"](value)
+        except ValueError as exc:
+            fault = str(exc)
+    if fault:
+        raise ValueError(f"{name} = {value!r}: {fault}")
+
+
+def _index_list(what: str):
+    """A check of a comma list of indices and inclusive ranges ('0-29', '0,5,10'); empty is
+    the default set."""
+    def check(spec: str) -> None:
+        for part in filter(None, (p.strip() for p in spec.split(","))):
+            try:
+                a, b = (int(v) for v in part.split("-", 1)) if "-" in part else (int(part),) * 2
+            except ValueError:
+                raise ValueError(f"expected {what} indices, e.g. 0,3 or 0-2") from None
+            if a < 0 or b < a:
+                raise ValueError(f"'{part}' is not a range of {what} indices (write low-high)")
+    return check
+
+
+def _formats(spec: str) -> None:
+    known = ("data", "usd", "hair", "ply")
+    fm = [f.strip() for f in spec.split(",") if f.strip()]
+    bad = [f for f in fm if f not in known]
+    if bad or not fm:
+        raise ValueError(f"unknown format {bad[0]!r} (known: {', '.join(known)})" if bad
+                         else f"no format named (known: {', '.join(known)})")
 
 
 @dataclass
 class SegmentConfig:
     """HSV chroma keying (paper §4): background key, then skin key, dark pixels are hair."""
 
-    background_hue: float = _p(120.0, "deg", "green screen hue (OpenCV hue x2)")
-    background_hue_tol: float = _p(25.0, "deg", "hue distance still keyed as background")
-    background_min_saturation: float = _p(0.25, "1", "background must be at least this saturated")
-    background_min_value: float = _p(0.15, "1", "pixels darker than this are never background")
-    skin_hue: float = _p(18.0, "deg", "skin hue")
-    skin_hue_tol: float = _p(15.0, "deg", "hue distance still keyed as skin")
-    skin_min_saturation: float = _p(0.15, "1", "skin saturation range, low end")
+    background_hue: float = _p(120.0, "deg", "green screen hue (OpenCV hue x2)", lo=0.0, hi=360.0)
+    background_hue_tol: float = _p(25.0, "deg", "hue distance still keyed as background", lo=0.0, hi=180.0)
+    background_min_saturation: float = _p(0.25, "1", "background must be at least this saturated", lo=0.0, hi=1.0)
+    background_min_value: float = _p(0.15, "1", "pixels darker than this are never background", lo=0.0, hi=1.0)
+    skin_hue: float = _p(18.0, "deg", "skin hue", lo=0.0, hi=360.0)
+    skin_hue_tol: float = _p(15.0, "deg", "hue distance still keyed as skin", lo=0.0, hi=180.0)
+    skin_min_saturation: float = _p(0.15, "1", "skin saturation range, low end", lo=0.0, hi=1.0)
     skin_max_saturation: float = _p(0.52, "1", "skin saturation range, high end: brown hair "
-                                                            "of the same hue is more saturated")
-    skin_min_value: float = _p(0.28, "1", "skin is at least this bright")
-    dark_value: float = _p(0.12, "1", "very dark pixels count as foreground hair (paper §4)")
+                                                            "of the same hue is more saturated", lo=0.0, hi=1.0)
+    skin_min_value: float = _p(0.28, "1", "skin is at least this bright", lo=0.0, hi=1.0)
+    dark_value: float = _p(0.12, "1", "very dark pixels count as foreground hair (paper §4)", lo=0.0, hi=1.0)
     method: str = _p("adaptive", "-", "'adaptive' (default): the HSV rule above seeds a colour "
                                       "and texture model learnt from this capture's images; "
-                                      "'hsv': the rule alone (issue 14, docs/DECISIONS.md)")
-    denoise: float = _p(0.6, "px", "Gaussian blur before keying (sensor noise keys as speckle)")
-    smooth: float = _p(1.0, "px", "Gaussian smoothing of the class posteriors (label speckle)")
+                                      "'hsv': the rule alone (issue 14, docs/DECISIONS.md)", choices=("adaptive", "hsv"))
+    denoise: float = _p(0.6, "px", "Gaussian blur before keying (sensor noise keys as speckle)", lo=0.0, hi=20.0)
+    smooth: float = _p(1.0, "px", "Gaussian smoothing of the class posteriors (label speckle)", lo=0.0, hi=20.0)
 
 
 @dataclass
 class OrientationConfig:
     """The oriented filter bank (ALGORITHM.md, 2D orientation)."""
 
-    angles: int = _p(64, "count", "K angles theta_i = i*pi/K; the field uses 32 to 180")
+    angles: int = _p(64, "count", "K angles theta_i = i*pi/K; the field uses 32 to 180", lo=4, hi=720)
     wavelengths: list = _p([1.0, 2.0], "px", "the across-strand Gaussian scale of each filter "
                                              "(the paper's lambda = 2, 4; 1 and 2 measured "
                                              "better on strands thinner than a pixel: "
-                                             "docs/DECISIONS.md, 'Orientation filter')")
-    elongation: float = _p(3.0, "1", "along-strand sigma / across-strand sigma")
+                                             "docs/DECISIONS.md, 'Orientation filter')", gt=0.0, hi=64.0)
+    elongation: float = _p(3.0, "1", "along-strand sigma / across-strand sigma", gt=0.0, hi=20.0)
     filter: str = _p("quadrature", "-", "'quadrature' (default: the odd and even kernels' "
                                         "energy), 'odd' (first derivative across: edges; "
                                         "the bank before issue 14) or 'even' (second "
-                                        "derivative: a strand's crest)")
+                                        "derivative: a strand's crest)", choices=("quadrature", "odd", "even"))
     harmonics: int = _p(7, "count", "angular harmonics per parity steering the bank (odd "
                                     "m = 1, 3, ...; even m = 0, 2, ...); 7 reproduce "
-                                    "elongation-3 kernels to 1.2% (odd) and 3.5% (even) L2")
-    radius_sigmas: float = _p(3.0, "1", "kernel half-size in sigmas (of the larger axis)")
-    max_confidence: float = _p(100.0, "1/rad^2", "confidence 1/sigma^2 is clamped here")
+                                    "elongation-3 kernels to 1.2% (odd) and 3.5% (even) L2", lo=1, hi=31)
+    radius_sigmas: float = _p(3.0, "1", "kernel half-size in sigmas (of the larger axis)", gt=0.0, hi=10.0)
+    max_confidence: float = _p(100.0, "1/rad^2", "confidence 1/sigma^2 is clamped here", gt=0.0)
     min_response: float = _p(1e-4, "luminance", "a pixel whose response curve spans less than "
                                                 "this has no direction (confidence 0); far below "
-                                                "one 8-bit step, above float32 round-off")
+                                                "one 8-bit step, above float32 round-off", lo=0.0)
 
 
 @dataclass
 class VolumeConfig:
     """Visual hull, distance fields, visibility (paper §3.1, §3.2)."""
 
-    voxel_size: float = _p(2e-3, "m", "grid spacing of the carve and the distance fields")
-    margin: float = _p(0.15, "m", "box around the scalp mesh, before it is cut to the views")
-    visibility_eps_voxels: float = _p(2.0, "voxels", "depth test slack, scaled by 1/|n.v|")
+    voxel_size: float = _p(2e-3, "m", "grid spacing of the carve and the distance fields", gt=0.0)
+    margin: float = _p(0.15, "m", "box around the scalp mesh, before it is cut to the views", lo=0.0)
+    visibility_eps_voxels: float = _p(2.0, "voxels", "depth test slack, scaled by 1/|n.v|", lo=0.0)
     silhouette_slack: float = _p(1.5, "px", "a camera carves only past this distance beyond "
                                             "the voxel's footprint: single strands fall under "
-                                            "half a pixel's coverage and out of the mask")
+                                            "half a pixel's coverage and out of the mask", lo=0.0)
     min_views: int = _p(2, "count", "a voxel seen by fewer cameras is not in the hull (one view "
-                                    "leaves depth unconstrained)")
-    outside_band: float = _p(10e-3, "m", "the grid keeps this much room outside the hull for ld")
+                                    "leaves depth unconstrained)", lo=1)
+    outside_band: float = _p(10e-3, "m", "the grid keeps this much room outside the hull for ld", lo=0.0)
     depth_scale: int = _p(0, "1", "depth maps at 1/depth_scale of the image resolution; 0: as "
-                                  "many pixels as a voxel spans (the hull has no finer detail)")
+                                  "many pixels as a voxel spans (the hull has no finer detail)", lo=0, hi=64)
 
 
 @dataclass
@@ -100,15 +167,15 @@ class RootsConfig:
     count: int = _p(10000, "count", "Saff-Kuijlaars directions over the whole sphere cast onto "
                     "the scalp (about a third land in the scalp region a one-sided rig faces); "
                     "coverage, not per-hair accuracy: 5,000 -> 10,000 raised recall 0.52 -> "
-                    "0.61 at alpha4 = 3 (docs/DECISIONS.md)")
-    scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up")
+                    "0.61 at alpha4 = 3 (docs/DECISIONS.md)", lo=1, hi=10_000_000)
+    scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up", lo=0.0, hi=180.0)
     face_exclusion: float = _p(60.0, "deg", "no roots within this angle of the face direction, "
-                                            "below the brow")
+                                            "below the brow", lo=0.0, hi=180.0)
     initial: str = _p("observed", "-", "d0 from the observed orientation at the root where there "
                                        "is one ('observed', ALGORITHM.md) or the paper's "
-                                       "heuristic alone ('heuristic')")
+                                       "heuristic alone ('heuristic')", choices=("observed", "heuristic"))
     brow_elevation: float = _p(20.0, "deg", "the brow: elevation above the horizontal through "
-                                            "the scalp centre (ALGORITHM.md leaves it unnamed)")
+                                            "the scalp centre (ALGORITHM.md leaves it unnamed)", lo=-90.0, hi=90.0)
     unfaced: bool = _p(False, "flag", "keep candidates in the scalp region that no camera faces "
                                       "(no mask can say hair or not there)")
 
@@ -117,49 +184,49 @@ class RootsConfig:
 class GrowthConfig:
     """Temporally consistent growth (paper §3.3, Eq. 3-9; ALGORITHM.md departures)."""
 
-    segment_length: float = _p(0.8e-3, "m", "Ls (paper §4: 0.8 mm)")
-    r0: float = _p(20e-3, "m", "R0, the curvature threshold radius (paper: typically 20 mm)")
-    distance: str = _p("chord", "-", "'chord' |a-b|^2 (default) or 'paper' (1-a.b)^2")
-    alpha1: float = _p(10.0, "1", "weight of E_s (chord default)")
-    alpha2: float = _p(10.0, "1", "weight of E_SS (chord default)")
-    alpha3: float = _p(0.01, "1", "weight of E_C; starting value from a 2.5 mm run")
+    segment_length: float = _p(0.8e-3, "m", "Ls (paper §4: 0.8 mm)", lo=1e-4, hi=0.05)
+    r0: float = _p(20e-3, "m", "R0, the curvature threshold radius (paper: typically 20 mm)", gt=0.0)
+    distance: str = _p("chord", "-", "'chord' |a-b|^2 (default) or 'paper' (1-a.b)^2", choices=("chord", "paper"))
+    alpha1: float = _p(10.0, "1", "weight of E_s (chord default)", lo=0.0)
+    alpha2: float = _p(10.0, "1", "weight of E_SS (chord default)", lo=0.0)
+    alpha3: float = _p(0.01, "1", "weight of E_C; starting value from a 2.5 mm run", lo=0.0)
     alpha4: float = _p(3.0, "1", "weight of E_B; 3 retuned at Ls = 0.8 mm (1 was the 2.5 mm "
-                      "reference's): F1 0.50 -> 0.57, precision 0.70 -> 0.63 (docs/DECISIONS.md)")
-    w_min: float = _p(0.1, "1", "W(l) = w_min + (1 - w_min) exp(-s / w_scale)")
-    w_scale: float = _p(50e-3, "m", "length scale of W(l); s is the length grown so far")
-    a1: float = _p(0.0, "m", "E_B^S ramp: zero penalty for ld >= a2, full at ld = a1")
-    a2: float = _p(3e-3, "m", "E_B^S ramp start")
-    b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1")
-    b2: float = _p(3e-3, "m", "E_B^H ramp start")
+                      "reference's): F1 0.50 -> 0.57, precision 0.70 -> 0.63 (docs/DECISIONS.md)", lo=0.0)
+    w_min: float = _p(0.1, "1", "W(l) = w_min + (1 - w_min) exp(-s / w_scale)", lo=0.0, hi=1.0)
+    w_scale: float = _p(50e-3, "m", "length scale of W(l); s is the length grown so far", gt=0.0)
+    a1: float = _p(0.0, "m", "E_B^S ramp: zero penalty for ld >= a2, full at ld = a1", lo=0.0)
+    a2: float = _p(3e-3, "m", "E_B^S ramp start", gt=0.0)
+    b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1", lo=0.0)
+    b2: float = _p(3e-3, "m", "E_B^H ramp start", gt=0.0)
     alpha5: float = _p(0.0, "1", "weight of E_F, the normal-flow position term between frames "
-                       "(not in the paper; docs/DECISIONS.md): 0 turns it and the flow off")
+                       "(not in the paper; docs/DECISIONS.md): 0 turns it and the flow off", lo=0.0)
     flow_ridge: float = _p(1e-3, "1", "E_F's quadratic is M / tr M + ridge I: directions no "
-                                      "camera's flow constrains are held this weakly still")
-    flow_preset: str = _p("medium", "-", "OpenCV DIS optical flow preset: ultrafast, fast, medium")
-    degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this")
+                                      "camera's flow constrains are held this weakly still", gt=0.0)
+    flow_preset: str = _p("medium", "-", "OpenCV DIS optical flow preset: ultrafast, fast, medium", choices=("ultrafast", "fast", "medium"))
+    degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this", lo=0.0, hi=1.0)
     stop: str = _p("paper", "-", "'paper' (default: any frame out, the paper's rule) or 'band' "
                    "(ALGORITHM.md's: a share of frames or a depth out); with the unobserved "
-                   "stop and alpha4 = 3 the paper's rule measured better (docs/DECISIONS.md)")
-    stop_fraction: float = _p(0.3, "1", "band rule: stop when more than this share of frames is out")
+                   "stop and alpha4 = 3 the paper's rule measured better (docs/DECISIONS.md)", choices=("paper", "band"))
+    stop_fraction: float = _p(0.3, "1", "band rule: stop when more than this share of frames is out", lo=0.0, hi=1.0)
     out_tolerance: float = _p(0.0, "m", "a tip counts as out of the volume when ld is below minus "
-                                        "this (0: the paper's ld < 0)")
-    stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside")
+                                        "this (0: the paper's ld < 0)", lo=0.0)
+    stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside", lo=0.0)
     hair_stop: float = _p(0.5, "1", "a tip also counts as out in a frame when fewer than this "
                                     "share of the cameras seeing it label it hair (the hull holds "
                                     "the head and neck too: hairs ran on past their ends into "
-                                    "them); 0 turns the test off (the paper has none)")
+                                    "them); 0 turns the test off (the paper has none)", lo=0.0, hi=1.0)
     unobserved_stop: float = _p(0.8, "1", "stop a hair when, over the last unobserved_length, this "
                                           "share of its (segment, frame) tips had no observed "
                                           "orientation: past that it only extrapolates (hairs "
-                                          "ran on past their ends); 1.01 turns it off (the paper)")
-    unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule")
+                                          "ran on past their ends); 1.01 turns it off (the paper)", lo=0.0, hi=2.0)
+    unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule", gt=0.0)
     hair_stop_every: int = _p(2, "segments", "how often the hair-label test runs (it costs a "
-                                             "projection per camera on the host)")
-    max_length: float = _p(0.6, "m", "length limit of one hair")
-    max_iterations: int = _p(20, "count", "Levenberg-Marquardt iterations per segment")
-    tolerance: float = _p(1e-6, "1", "relative energy decrease that ends the iterations")
-    damping: float = _p(1e-3, "1", "initial Levenberg-Marquardt damping")
-    batch_size: int = _p(0, "hairs", "hairs per launch; 0 chooses from device memory")
+                                             "projection per camera on the host)", lo=1)
+    max_length: float = _p(0.6, "m", "length limit of one hair", gt=0.0, hi=5.0)
+    max_iterations: int = _p(20, "count", "Levenberg-Marquardt iterations per segment", lo=1, hi=1000)
+    tolerance: float = _p(1e-6, "1", "relative energy decrease that ends the iterations", lo=0.0)
+    damping: float = _p(1e-3, "1", "initial Levenberg-Marquardt damping", gt=0.0)
+    batch_size: int = _p(0, "hairs", "hairs per launch; 0 chooses from device memory", lo=0)
 
 
 @dataclass
@@ -167,10 +234,10 @@ class NoiseConfig:
     """Noisy-hair removal (Eq. 10)."""
 
     threshold: float = _p(-1.0, "1/m", "E_N threshold; negative means median + mad_k x MAD")
-    mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation")
+    mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation", lo=0.0)
     min_length: float = _p(10e-3, "m", "median and MAD are taken over hairs at least this long: "
                                        "E_N grows with length, and a crowd of stubs (roots in "
-                                       "unseen places) drove the threshold to zero")
+                                       "unseen places) drove the threshold to zero", lo=0.0)
 
 
 @dataclass
@@ -182,11 +249,11 @@ class RunConfig:
     checkpoint_seconds: float = _p(60.0, "s", "growth saves its state this often, so a killed run "
                                               "resumes mid-growth; 0 every segment, < 0 never")
     formats: str = _p("data,usd,hair,ply", "list", "outputs written: data (strands.npz), usd "
-                                                   "(strands.usdc), hair (hair/*.hair), ply")
+                                                   "(strands.usdc), hair (hair/*.hair), ply", check=_formats)
     previews: bool = _p(True, "flag", "draw OUT/previews/ (overlays, a new view, an animation)")
-    preview_frames: str = _p("", "frames", "frames drawn, e.g. '0,15,29'; empty: first, middle, last")
-    preview_cameras: str = _p("", "cameras", "views drawn over, e.g. '0,3'; empty: every camera")
-    animation: str = _p("mp4", "format", "the animated preview: mp4, gif or none")
+    preview_frames: str = _p("", "frames", "frames drawn, e.g. '0,15,29'; empty: first, middle, last", check=_index_list("frame"))
+    preview_cameras: str = _p("", "cameras", "views drawn over, e.g. '0,3'; empty: every camera", check=_index_list("camera"))
+    animation: str = _p("mp4", "format", "the animated preview: mp4, gif or none", choices=("mp4", "gif", "none"))
 
 
 SECTIONS = {"segment": SegmentConfig, "orientation": OrientationConfig, "volume": VolumeConfig,
@@ -252,7 +319,8 @@ class Config:
             if isinstance(value, str) and not isinstance(current, str):
                 value = tomllib.loads(f"v = {value}")["v"]
             if isinstance(current, bool):
-                value = bool(value)
+                if not isinstance(value, bool):
+                    raise ValueError("not true or false")
             elif isinstance(current, int):
                 if float(value) != int(value):
                     raise ValueError("not an integer")
@@ -263,10 +331,48 @@ class Config:
                 value = [float(v) for v in value]
             elif isinstance(current, str):
                 value = str(value)
+                if len(value) >= 2 and value[0] == value[-1] and value[0] in "'\"":
+                    value = tomllib.loads(f"v = {value}")["v"]   # a TOML string, quotes and all
         except (ValueError, TypeError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"{source}: {dotted} = {value!r}: expected "
                               f"{type(current).__name__} ({exc})") from None
+        try:
+            check_value(dotted, value, fields[key].metadata)
+        except ValueError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
         setattr(obj, key, value)
+        self._check_pairs(source)
+
+    def validate(self, source: str = "config") -> "Config":
+        """Check every parameter against its declaration (for configs built in Python, which
+        ``set`` did not see); raises ConfigError naming the first fault. Returns self."""
+        for sec in SECTIONS:
+            obj = getattr(self, sec)
+            for f in dataclasses.fields(obj):
+                v = getattr(obj, f.name)
+                kind = type(f.default) if f.default is not dataclasses.MISSING else list
+                if kind in (int, float) and (isinstance(v, bool) or
+                                             not isinstance(v, (int, float))):
+                    raise ConfigError(f"{source}: {sec}.{f.name} = {v!r}: expected a number")
+                try:
+                    check_value(f"{sec}.{f.name}", v, f.metadata)
+                except (ValueError, TypeError) as exc:
+                    raise ConfigError(f"{source}: {exc}") from None
+        self._check_pairs(source)
+        return self
+
+    def _check_pairs(self, source: str) -> None:
+        """The checks that span two parameters: ramps and ranges whose ends must be ordered."""
+        g, sg = self.growth, self.segment
+        for lo, hi in (("a1", "a2"), ("b1", "b2")):
+            if getattr(g, hi) <= getattr(g, lo):
+                raise ConfigError(f"{source}: growth.{hi} = {getattr(g, hi)!r} must be above "
+                                  f"growth.{lo} = {getattr(g, lo)!r} (the ramp runs from "
+                                  f"{hi} down to {lo})")
+        if sg.skin_max_saturation < sg.skin_min_saturation:
+            raise ConfigError(f"{source}: segment.skin_max_saturation = "
+                              f"{sg.skin_max_saturation!r} is below segment.skin_min_saturation "
+                              f"= {sg.skin_min_saturation!r}")
 
     def with_overrides(self, overrides: list[str] | dict | None) -> "Config":
         """A copy with ``section.key=value`` overrides applied."""

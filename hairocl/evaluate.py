@@ -79,8 +79,8 @@ def evaluate(strands: Strands, capture: Capture, frames=None, progress: bool = F
     angle_err = []
     todo = list(range(F) if frames is None else frames)
     if progress:
-        from tqdm import tqdm
-        todo = tqdm(todo, desc="evaluate", unit="frame")
+        from .progress import bar as progress_bar
+        todo = progress_bar(todo, desc="evaluate", unit="frame")
     for k in todo:
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])

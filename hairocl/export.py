@@ -209,8 +209,9 @@ def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
     return path
 
 
-def parse_frames(spec: str | None, n_frames: int) -> list[int]:
-    """'0-29', '0,5,10' or '3' as frame indices (inclusive ranges); None is every frame."""
+def parse_frames(spec: str | None, n_frames: int, what: str = "frames") -> list[int]:
+    """'0-29', '0,5,10' or '3' as frame indices (inclusive ranges); None is every frame.
+    ``what`` names the indices in messages ("cameras" for a camera list)."""
     if spec is None or str(spec).strip() in ("", "all"):
         return list(range(n_frames))
     out: list[int] = []
@@ -219,11 +220,12 @@ def parse_frames(spec: str | None, n_frames: int) -> list[int]:
         try:
             a, b = (int(v) for v in part.split("-", 1)) if "-" in part else (int(part),) * 2
         except ValueError:
-            raise ValueError(f"frames '{spec}': expected e.g. 0-29 or 0,5,10") from None
+            raise ValueError(f"{what} '{spec}': expected e.g. 0-29 or 0,5,10") from None
         if b < a:
-            raise ValueError(f"frames '{spec}': the range {part} is reversed (write {b}-{a})")
+            raise ValueError(f"{what} '{spec}': the range {part} is reversed (write {b}-{a})")
         out.extend(range(a, b + 1))
     bad = [f for f in out if not 0 <= f < n_frames]
     if bad or not out:
-        raise ValueError(f"frames '{spec}': the strands have frames 0..{n_frames - 1}")
+        has = "the strands have frames" if what == "frames" else f"there are {what}"
+        raise ValueError(f"{what} '{spec}': {has} 0..{n_frames - 1}")
     return sorted(set(out))

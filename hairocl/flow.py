@@ -56,8 +56,8 @@ def backward_flow(capture: Capture, cfg: GrowthConfig | None = None,
     out = np.zeros((F, C, H, W, 2), np.float16)
     bar = None
     if progress and F > 1:
-        from tqdm import tqdm
-        bar = tqdm(total=(F - 1) * C, desc="flow", unit="pair")
+        from .progress import bar as progress_bar
+        bar = progress_bar(total=(F - 1) * C, desc="flow", unit="pair")
     dis = cv2.DISOpticalFlow_create(preset)
     for j in range(C):
         later = _gray8(capture.image(j, 0))

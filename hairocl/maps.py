@@ -27,8 +27,8 @@ def write_maps(capture: Capture, out: str | Path, config: Config | None = None,
     bank = OrientationBank(config.orientation, device)
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=capture.n_cameras * capture.n_frames, desc="maps", unit="img")
+        from .progress import bar as progress_bar
+        bar = progress_bar(total=capture.n_cameras * capture.n_frames, desc="maps", unit="img")
     pictures: list = []
     for k in range(capture.n_frames):
         imgs = [capture.image(j, k) for j in range(capture.n_cameras)]

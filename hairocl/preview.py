@@ -192,8 +192,8 @@ def _animation(strands, capture: Capture, out: Path, cam: int, novel, col: np.nd
     frames = []
     it = range(strands.n_frames)
     if progress:
-        from tqdm import tqdm
-        it = tqdm(it, desc="previews", unit="frame")
+        from .progress import bar as progress_bar
+        it = progress_bar(it, desc="previews", unit="frame")
     for k in it:
         pts = strands.positions[:, k]
         a = overlay(capture.image(cam, k), capture.cameras[cam], pts, strands.point_count, col)

@@ -19,6 +19,7 @@ import numpy as np
 from .capture import Capture
 from .config import Config
 from .device import get_runtime
+from .memory import check_fits
 from .orientation import OrientationBank
 from .roots import Roots
 from .roots import roots as find_roots
@@ -37,8 +38,8 @@ def orientation_stack(capture: Capture, labels: np.ndarray, config: Config, devi
     conf = np.empty((F, C, H, W), np.float32)
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=F * C, desc="maps", unit="img")
+        from .progress import bar as progress_bar
+        bar = progress_bar(total=F * C, desc="maps", unit="img")
     for k in range(F):
         m = bank([capture.image(j, k) for j in range(C)], labels[:, k])
         theta[k], conf[k] = m.theta, m.confidence
@@ -79,6 +80,23 @@ class _Stages:
             self.folder.save(stage, self.hashes[stage], arrays)
 
 
+SIGNAL_MIN_SHARE = 0.01   # of hair pixels with any orientation confidence, below: no signal
+STUB_WARN_SHARE = 0.5     # of kept hairs under 1 cm, above: warn that the result is stubs
+
+
+def check_signal(capture: Capture, labels: np.ndarray, conf: np.ndarray) -> None:
+    """Fail when the hair pixels carry no orientation at all (images without a subject under
+    their masks, a blank or saturated sequence): growth would only make stubs."""
+    from .errors import CaptureError
+    hair = labels.transpose(1, 0, 2, 3) == 2                 # [F, C, H, W] as conf
+    n = int(hair.sum())
+    share = float((conf[hair] > 0).mean()) if n else 0.0
+    if n and share < SIGNAL_MIN_SHARE:
+        raise CaptureError(capture.path, f"no orientation signal: {100 * share:.2g}% of the "
+                                         f"{n} hair pixels show any strand direction (are the "
+                                         f"images blank or flat under their hair masks?)")
+
+
 def prepare(capture: Capture, config: Config, rt, st: "_Stages", t: dict,
             progress: bool = False) -> tuple:
     """Maps, volume and roots (each loaded when its stamp matches): what growth reads."""
@@ -95,6 +113,7 @@ def prepare(capture: Capture, config: Config, rt, st: "_Stages", t: dict,
     else:
         labels, theta, conf = a["labels"], a["theta"], a["confidence"]
         t["maps_loaded"] = time.perf_counter() - t0
+    check_signal(capture, labels, conf)
     t0 = time.perf_counter()
     a = st.get("volume")
     if a is None:
@@ -154,6 +173,21 @@ def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, co
                 config.run.checkpoint_seconds, labels=labels, flow=flow)
 
 
+def check_against_capture(config: Config, capture: Capture) -> None:
+    """The parameters that name a capture's frames or cameras, checked before any stage runs
+    (ConfigError)."""
+    from .config import ConfigError
+    from .export import parse_frames
+    for key, n, what in (("preview_frames", capture.n_frames, "frames"),
+                         ("preview_cameras", capture.n_cameras, "cameras")):
+        spec = getattr(config.run, key)
+        if spec:
+            try:
+                parse_frames(spec, n, what)
+            except ValueError as exc:
+                raise ConfigError(f"run.{key}: {exc} in {capture.path}") from None
+
+
 def reconstruct(capture: Capture, config: Config | None = None, device=None,
                 progress: bool = True, out: str | Path | None = None,
                 force: bool = False) -> Strands:
@@ -163,7 +197,9 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
     capture finished (and growth's checkpoint); force: replace another capture's results.
     """
     from .resume import PARTIAL, ResultFolder, stage_hashes
-    config = config or Config()
+    config = (config or Config()).validate()
+    check_against_capture(config, capture)
+    check_fits(capture, config)
     rt = get_runtime(device)
     folder = ResultFolder(out, capture, force) if out is not None else None
     hashes = stage_hashes(capture, config) if folder is not None else {}
@@ -222,6 +258,12 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     if stop is not None:
         strands.report.update(growth_summary(count, stop, strands.root_index,
                                              config.growth.segment_length))
+        stubs = strands.report["stub_share"]
+        if len(strands) and stubs > STUB_WARN_SHARE:
+            msg = (f"{100 * stubs:.0f}% of the kept hairs are stubs under 1 cm: most roots saw "
+                   f"no hair to follow (report.json's stop_reasons say why)")
+            warnings.warn(msg, stacklevel=2)
+            warns = warns + [f"UserWarning: {msg}"]
     t["noise"] = time.perf_counter() - t0
     strands.frame_numbers = np.asarray(capture.frames)
     strands.fps, strands.up = capture.fps, np.asarray(capture.up, float)
@@ -304,7 +346,7 @@ def write_result(strands: Strands, capture: Capture, out: str | Path, config: Co
         F = strands.n_frames
         frames = parse_frames(config.run.preview_frames, F) if config.run.preview_frames \
             else None
-        cams = parse_frames(config.run.preview_cameras, capture.n_cameras) \
+        cams = parse_frames(config.run.preview_cameras, capture.n_cameras, "cameras") \
             if config.run.preview_cameras else None
         write_previews(strands, capture, out / "previews", frames, cams, config.run.animation,
                        progress)

@@ -229,8 +229,8 @@ def segment(capture: Capture, config: Config | SegmentConfig | None = None,
     C, F = capture.n_cameras, capture.n_frames
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=C * F, desc="segment", unit="img")
+        from .progress import bar as progress_bar
+        bar = progress_bar(total=C * F, desc="segment", unit="img")
     model = None
     if cfg.method == "adaptive":   # fitted once, on frame 0's keyed views, for every frame
         first = [j for j in range(C) if capture.mask(j, 0) is None]

@@ -319,8 +319,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         missing = np.zeros((R, window), np.float32)   # share of frames unobserved, last segments
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=max_seg, initial=first - 1, desc="growth", unit="segment")
+        from .progress import bar as progress_bar
+        bar = progress_bar(total=max_seg, initial=first - 1, desc="growth", unit="segment")
     last_save = time.monotonic()
     for l in range(first, max_seg + 1):
         if len(active) == 0:

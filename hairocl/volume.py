@@ -375,8 +375,8 @@ def carve(capture: Capture, labels: np.ndarray | None = None, config: Config | N
     depths = []
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=F, desc="volume", unit="frame")
+        from .progress import bar as progress_bar
+        bar = progress_bar(total=F, desc="volume", unit="frame")
     for k in range(F):
         ldk, visk, dk, _ = frame_fields(occ[k], grid, capture.cameras, cfg, scale)
         ld[k] = ldk

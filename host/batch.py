@@ -92,8 +92,8 @@ def _drive(eng, todo: list[Outcome], retries: int, progress: bool, on_event) -> 
     """The scheduling loop: hand tasks to idle workers, react to what comes back."""
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo), desc="batch", unit="capture")
+        from hairocl.progress import bar as progress_bar
+        bar = progress_bar(total=len(todo), desc="batch", unit="capture")
     ids = iter(range(1 << 62))
     by_job = {o.job.index: o for o in todo}
     queue: deque[Task] = deque(Task(next(ids), o.job, "prepare" if o.job.spread else "whole")

@@ -44,3 +44,130 @@ def test_errors_name_the_problem(tmp_path):
     bad.write_text("[growth\nalpha1 = ")
     with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
         Config.load(bad)
+
+
+# issue 15: every parameter is checked when the config loads, before any stage runs
+BAD = {
+    "growth.alpha1=-1": "growth.alpha1 = -1.0: must be at least 0",
+    "growth.segment_length=1e-6": "growth.segment_length = 1e-06: must be at least 0.0001",
+    "growth.max_iterations=-3": "must be at least 1",
+    "roots.count=0": "roots.count = 0: must be at least 1",
+    "roots.count=2e8": "roots.count = 200000000: must be at most",
+    "volume.voxel_size=0": "volume.voxel_size = 0.0: must be above 0",
+    "orientation.wavelengths=[]": "must not be empty",
+    "orientation.wavelengths=[2, -1]": "must be above 0",
+    "orientation.angles=200000": "must be at most 720",
+    "growth.r0=nan": "must be a finite number",
+    "growth.alpha3=inf": "must be a finite number",
+    "run.animation=avi": "expected one of mp4, gif, none",
+    "run.formats=data,exr": "unknown format 'exr'",
+    "run.preview_cameras=cam99": "expected camera indices",
+    "run.preview_frames=3-1": "not a range of frame indices",
+    "growth.distance=l1": "expected one of chord, paper",
+    "growth.a2=0": "must be above 0",
+    "growth.a1=0.004": "growth.a2 = 0.003 must be above growth.a1",
+    "run.previews=1": "not true or false",
+}
+
+
+@pytest.mark.parametrize("override", sorted(BAD))
+def test_bad_values_refused_when_loaded(override, tmp_path):
+    with pytest.raises(ConfigError, match=BAD[override].replace("(", r"\(").replace("[", r"\[")):
+        Config().with_overrides([override])
+    # the same through a config file, which names itself
+    sec, _, kv = override.partition(".")
+    key, _, value = kv.partition("=")
+    p = tmp_path / "c.toml"
+    text = value if value[:1] in "[-0123456789" or value in ("nan", "inf") else f'"{value}"'
+    if key == "previews":
+        text = "1"
+    p.write_text(f"[{sec}]\n{key} = {text}\n")
+    with pytest.raises(ConfigError, match=str(p)):
+        Config.load(p)
+
+
+def test_every_number_declares_its_range():
+    """A number without a declared range (lo, gt or hi) must be one whose whole line is
+    meaningful (a sentinel: a negative noise threshold means 'choose one')."""
+    import dataclasses
+    from hairocl.config import SECTIONS
+    free = {"noise.threshold", "run.checkpoint_seconds"}
+    for sec, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            if isinstance(f.default, bool) or f.default is dataclasses.MISSING:
+                continue
+            name = f"{sec}.{f.name}"
+            if isinstance(f.default, (int, float)) and name not in free:
+                assert any(m.get(k) is not None for k in ("lo", "gt", "hi")), name
+            if isinstance(f.default, str):
+                assert m.get("choices") or m.get("check"), name
+    Config().validate()     # the defaults pass their own declarations
+
+
+def test_validate_sees_python_built_configs():
+    c = Config()
+    c.growth.alpha1 = float("nan")
+    with pytest.raises(ConfigError, match="growth.alpha1 = nan"):
+        c.validate()
+    c = Config()
+    c.roots.count = "many"
+    with pytest.raises(ConfigError, match="expected a number"):
+        c.validate()
+
+
+def test_quoted_strings_from_the_shell():
+    c = Config().with_overrides(["growth.distance='paper'", 'run.animation="gif"'])
+    assert c.growth.distance == "paper" and c.run.animation == "gif"
+
+
+def test_capture_indices_checked_before_any_stage(small_capture_dir, tmp_path):
+    """run.preview_cameras names cameras (not frames), and is checked against the capture
+    before a stage runs: nothing is written to OUT."""
+    import hairocl
+    cap = hairocl.load_capture(small_capture_dir)
+    out = tmp_path / "out"
+    cfg = Config().with_overrides([f"run.preview_cameras={cap.n_cameras + 5}"])
+    with pytest.raises(ConfigError, match=r"run.preview_cameras: cameras .* there are cameras"):
+        hairocl.reconstruct(cap, cfg, "portable", progress=False, out=out)
+    assert not out.exists()
+    cfg = Config().with_overrides([f"run.preview_frames=0,{cap.n_frames}"])
+    with pytest.raises(ConfigError, match="the strands have frames"):
+        hairocl.reconstruct(cap, cfg, "portable", progress=False, out=out)
+
+
+def test_sizes_the_machine_cannot_hold_are_refused_up_front(small_capture_dir, tmp_path):
+    """A voxel size that needs more memory than the machine has is refused with the
+    estimate, before any stage runs (issue 15: a NumPy MemoryError minutes in before)."""
+    import time
+    import hairocl
+    cap = hairocl.load_capture(small_capture_dir)
+    out = tmp_path / "out"
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"volume stage needs up to .* PiB .*voxel_size = 1e-05"
+                                          r".*this machine has"):
+        hairocl.reconstruct(cap, Config().with_overrides(["volume.voxel_size=1e-5"]),
+                            "portable", progress=False, out=out)
+    assert time.perf_counter() - t0 < 5 and not out.exists()
+    with pytest.raises(ConfigError, match=r"growth stage .*roots.count = 10000000"):
+        hairocl.reconstruct(cap, Config().with_overrides(["roots.count=1e7"]), "portable",
+                            progress=False)
+    # and the estimate of a run that fits is not refused (the defaults on the small preset)
+    from hairocl.memory import check_fits, needs, physical_memory
+    check_fits(cap, Config())
+    assert all(0 < n < physical_memory() for n, _ in needs(cap, Config()).values())
+
+
+def test_no_signal_fails_with_its_reason(capture_copy):
+    """Flat images under their hair masks carry no strand direction: the run fails with that
+    reason after the maps, not 3,000 stubs, F1 0 and no warning (issue 15)."""
+    import cv2
+    import numpy as np
+    import hairocl
+    from hairocl.errors import CaptureError
+    for png in (capture_copy / "images").rglob("*.png"):
+        img = cv2.imread(str(png))
+        cv2.imwrite(str(png), np.full_like(img, (40, 160, 30)))
+    cap = hairocl.load_capture(capture_copy)
+    with pytest.raises(CaptureError, match="no orientation signal"):
+        hairocl.reconstruct(cap, Config(), "portable", progress=False)

@@ -217,8 +217,8 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
         if pool:
             pool = mp.get_context("fork").Pool(n_workers)
         if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(jobs), desc="synth: render", unit="img")
+            from ..progress import bar as progress_bar
+            bar = progress_bar(total=len(jobs), desc="synth: render", unit="img")
         for _ in (pool.imap_unordered(_render_job, jobs, chunksize=1) if pool
                   else map(_render_job, jobs)):
             if bar:
