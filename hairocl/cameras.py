@@ -106,6 +106,36 @@ class Camera:
             return ((u >= -0.5 + margin) & (u <= self.width - 0.5 - margin)
                     & (v >= -0.5 + margin) & (v <= self.height - 0.5 - margin))
 
+    def view_radius(self) -> float:
+        """The largest normalised radius the image reaches (towards its corners), or where
+        the distortion polynomial stops growing if sooner: past it, far points fold back
+        into the image."""
+        K = self.K
+        corners = np.array([[-0.5, -0.5], [self.width - 0.5, -0.5], [-0.5, self.height - 0.5],
+                            [self.width - 0.5, self.height - 0.5]])
+        yd = (corners[:, 1] - K[1, 2]) / K[1, 1]
+        xd = (corners[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+        r = np.linspace(0.0, 20.0, 20001)[1:]
+        best = 0.0
+        for x, y in zip(xd, yd):
+            reach = np.hypot(x, y)
+            ux, uy = x / reach, y / reach
+            fx, fy = self.distort(r * ux, r * uy)
+            rd = np.hypot(fx, fy)
+            stop = np.flatnonzero((np.diff(rd) <= 0) | (rd[1:] >= reach))
+            best = max(best, r[stop[0] + 1] if len(stop) else r[-1])
+        return float(best)
+
+    def in_view(self, points: np.ndarray) -> np.ndarray:
+        """Whether world points lie in this camera's field of view: in front of it, inside
+        the image, and within the radius the image's corners reach (not folded back in)."""
+        pc = self.to_camera(points)
+        z = pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.hypot(pc[..., 0], pc[..., 1]) / np.where(z > 1e-12, z, np.nan)
+            ok = (z > 1e-12) & (r <= 1.05 * self.view_radius())
+        return ok & self.in_image(self.project(points))
+
     def to_dict(self) -> dict:
         """The cameras.json record."""
         return {"name": self.name, "width": self.width, "height": self.height,

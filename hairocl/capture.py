@@ -333,8 +333,7 @@ def _load_scalp(root: Path, settings: dict, toml_path: Path, scale: float):
 def _check_scalp_seen(mesh, cams: list[Camera], path: Path) -> None:
     v = np.asarray(mesh.vertices)
     for c in cams:
-        uv, z = c.project(v, return_depth=True)
-        if np.any((z > 0) & c.in_image(uv)):
+        if np.any(c.in_view(v)):
             return
     raise CaptureError(path, "scalp mesh is seen by no camera (outside every view)")
 

@@ -93,6 +93,21 @@ def test_points_behind_the_camera_are_nan():
     assert np.all(np.isnan(cam.project(behind[None])))
 
 
+def test_far_points_folded_back_by_distortion_are_out_of_view():
+    """Barrel distortion's polynomial turns back past the image corners: a point far to the
+    side projects near the image centre. in_image says yes, in_view says no (issue 15: a
+    scalp moved 100 m away passed the capture's "seen by a camera" check)."""
+    cam = Camera("c", 640, 480, np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]),
+                 np.array([-0.3, 0.0, 0.0, 0.0, 0.0]), np.eye(3), np.zeros(3))
+    r = np.sqrt(1 / 0.3)                           # r (1 - 0.3 r^2) = 0: back at the centre
+    far = np.array([[100.0 * (r + 0.01), 0.0, 100.0]])
+    assert cam.in_image(cam.project(far))[0]       # folded back into the picture
+    assert not cam.in_view(far)[0]
+    near = np.array([[0.2, -0.1, 1.0], [0.6, 0.45, 1.0]])   # inside the corners' reach
+    assert cam.in_view(near).all()
+    assert not cam.in_view(np.array([[0.0, 0.0, -1.0]]))[0]  # behind
+
+
 def test_yaml_with_rodrigues_vector_and_separate_extrinsics(tmp_path):
     import cv2
     cams = _rig(np.random.default_rng(4))[:3]
