@@ -311,6 +311,8 @@ def bench_scale(size: str, device, work: Path) -> list[dict]:
     folder = ResultFolder(out, cap, force=True)
     st = _Stages(folder, stage_hashes(cap, cfg), lambda m: None)
     prepare(cap, cfg, hairocl.get_runtime(device), st, {}, progress=True)
+    folder.commit()
+    folder.release()          # the workers below open the same stages
     counts = [1000, 3000, 10000, 30000, 100000] if size == "paper" else [1000, 3000, 10000]
     recs = []
     for n in counts:

@@ -271,6 +271,11 @@ def evaluate(out: Path, capture: Path, json_path, frame_list) -> None:
         _fail(str(exc))
     if not (out / "strands.npz").is_file():
         _fail(f"{out / 'strands.npz'}: file is missing (run hairocl reconstruct first)")
+    from .resume import made_from
+    other = made_from(out, cap)
+    if other is not None:
+        click.echo(f"warning: {out} holds results made from {other}, not {capture}; "
+                   f"measuring them anyway", err=True)
     frames = None
     if frame_list:
         try:

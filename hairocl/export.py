@@ -17,7 +17,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .io import FILE_MODE, atomic_write_bytes
+from .io import FILE_MODE, TEMP_MARK, atomic_write_bytes
 
 HAIR_INFO = b"hairocl strands; units: metres"
 DEFAULT_WIDTH = 80e-6   # a human hair's diameter, metres: USD widths and HAIR thickness
@@ -136,7 +136,8 @@ def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".usdc", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}", suffix=".usdc",
+                                dir=path.parent)
     os.close(fd)
     os.unlink(tmp)                                       # USD creates the layer itself
     try:

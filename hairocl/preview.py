@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture
-from .io import to_rgb_float, write_png
+from .io import TEMP_MARK, to_rgb_float, write_png
 
 LABEL_COLOURS = np.array([[0, 0, 0], [0.9, 0.7, 0.55], [0.85, 0.25, 0.1]])
 
@@ -203,7 +203,7 @@ def _animation(strands, capture: Capture, out: Path, cam: int, novel, col: np.nd
         frames.append(_label(np.concatenate([a, b], axis=1), f"frame {nums[k]}"))
     path = out / f"strands.{kind}"
     out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".{kind}", dir=out)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}", suffix=f".{kind}", dir=out)
     os.close(fd)
     try:
         if kind == "mp4":

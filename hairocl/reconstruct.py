@@ -202,37 +202,42 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
     check_fits(capture, config)
     rt = get_runtime(device)
     folder = ResultFolder(out, capture, force) if out is not None else None
-    hashes = stage_hashes(capture, config) if folder is not None else {}
-    log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
-    st = _Stages(folder, hashes, log)
-    t: dict[str, float] = {}
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        labels, theta, conf, volume, r = prepare(capture, config, rt, st, t, progress)
-        t0 = time.perf_counter()
-        a = st.get("growth")
-        if a is None:
-            flow = flow_stage(capture, config, folder, hashes, t, progress, log)
+    try:
+        hashes = stage_hashes(capture, config) if folder is not None else {}
+        log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+        st = _Stages(folder, hashes, log)
+        t: dict[str, float] = {}
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            labels, theta, conf, volume, r = prepare(capture, config, rt, st, t, progress)
             t0 = time.perf_counter()
-            positions, count, stop = grow_stage(volume, r, theta, conf, config, rt, folder,
-                                                hashes.get("growth", ""), progress, log,
-                                                PARTIAL, labels, flow)
-            st.put("growth", {"positions": positions, "count": count, "stop": stop},
-                   config.run.keep_stages)
-            if folder is not None:
-                folder.drop(PARTIAL)
-        else:
-            positions, count, stop = a["positions"], a["count"], a["stop"]
-        t["growth"] = time.perf_counter() - t0
-    for w in caught:
-        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    strands = conclude(capture, config, positions, count, r, rt.name, t,
-                       [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes,
-                       stop)
-    if folder is not None:
-        t0 = time.perf_counter()
-        write_result(strands, capture, folder.out, config, progress)
-        t["outputs"] = time.perf_counter() - t0
+            a = st.get("growth")
+            if a is None:
+                flow = flow_stage(capture, config, folder, hashes, t, progress, log)
+                t0 = time.perf_counter()
+                positions, count, stop = grow_stage(volume, r, theta, conf, config, rt, folder,
+                                                    hashes.get("growth", ""), progress, log,
+                                                    PARTIAL, labels, flow)
+                st.put("growth", {"positions": positions, "count": count, "stop": stop},
+                       config.run.keep_stages)
+                if folder is not None:
+                    folder.drop(PARTIAL)
+            else:
+                positions, count, stop = a["positions"], a["count"], a["stop"]
+            t["growth"] = time.perf_counter() - t0
+        for w in caught:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        strands = conclude(capture, config, positions, count, r, rt.name, t,
+                           [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes,
+                           stop)
+        if folder is not None:
+            t0 = time.perf_counter()
+            write_result(strands, capture, folder.out, config, progress)
+            folder.commit()
+            t["outputs"] = time.perf_counter() - t0
+    finally:
+        if folder is not None:
+            folder.release()
     return strands
 
 

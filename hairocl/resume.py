@@ -22,7 +22,7 @@ import numpy as np
 from .capture import Capture
 from .config import Config
 from .errors import ResultError
-from .io import atomic_write_bytes, save_npz
+from .io import TEMP_MARK, atomic_write_bytes, save_npz
 
 STAGES = ("maps", "volume", "roots", "growth")
 PARTIAL = "growth.partial"
@@ -99,30 +99,103 @@ def stage_hashes(capture: Capture, config: Config, code: str | None = None) -> d
     return out
 
 
-class ResultFolder:
-    """OUT: claimed for one capture, checked writable, with a hash-stamped stage cache."""
+LOCK_FILE = ".hairocl-lock"   # OUT/stages/.hairocl-lock: held by the run using OUT
 
-    def __init__(self, out: str | Path, capture: Capture, force: bool = False):
+
+def made_from(out: str | Path, capture: Capture) -> str | None:
+    """None when OUT's results were made from this capture (or OUT does not say); else the
+    capture OUT names (its stages/run.json), for a warning."""
+    run = Path(out) / "stages" / RUN_FILE
+    try:
+        theirs = json.loads(run.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(theirs, dict) or theirs.get("capture_identity") in (None,
+                                                                            capture_identity(capture)):
+        return None
+    return str(theirs.get("capture", "another capture"))
+
+
+def _refuse_inside_capture(out: Path, capture: Path) -> None:
+    """OUT must not be the capture folder or lie inside it (results would mix with inputs,
+    and the capture's hash would change with every run)."""
+    o, c = out.resolve(), capture.resolve()
+    if o == c or c in o.parents:
+        raise ResultError(out, f"is {'the capture folder' if o == c else 'inside the capture'} "
+                               f"{c}; write results elsewhere")
+
+
+class ResultFolder:
+    """OUT: claimed for one capture, checked writable, locked against a second run, with a
+    hash-stamped stage cache.
+
+    ``lock``: hold OUT for this process (the batch host's tasks, which share one OUT by
+    design, pass False and leave the sweep to the run that holds it). ``force``: OUT may
+    hold another capture's results; they are replaced only when ``commit`` is called after
+    a successful run (their stages cannot be mistaken for this capture's: stamps differ).
+    """
+
+    def __init__(self, out: str | Path, capture: Capture, force: bool = False,
+                 lock: bool = True):
         self.out = Path(out)
         self.stages = self.out / "stages"
         self.identity = capture_identity(capture)
+        self._pending: dict | None = None
+        self._used: set[str] = set()          # stage files this run wrote or reused
+        self._lock_fd: int | None = None
         if self.out.exists() and not self.out.is_dir():
             raise ResultError(self.out, "exists and is not a folder")
+        _refuse_inside_capture(self.out, Path(capture.path))
         try:
             self.stages.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ResultError(exc.filename or self.out, f"cannot create ({exc.strerror})") from None
-        self._check_writable()
+        self._check_writable(self.out)
+        self._check_writable(self.stages)
+        if lock:
+            self._lock()
         self._claim(capture, force)
-        self.sweep()
+        if lock:
+            self.sweep()
 
-    def _check_writable(self) -> None:
-        probe = self.stages / f".write-test.{os.getpid()}.tmp"
+    def _check_writable(self, where: Path) -> None:
+        probe = where / f".write-test.{os.getpid()}{TEMP_MARK}probe"
         try:
             probe.write_bytes(b"x")
             probe.unlink()
         except OSError as exc:
-            raise ResultError(self.out, f"not writable ({exc.strerror})") from None
+            raise ResultError(where, f"not writable ({exc.strerror})") from None
+
+    def _lock(self) -> None:
+        """One run per OUT: an advisory lock on OUT/stages/.hairocl-lock holding our pid."""
+        try:
+            import fcntl
+        except ImportError:       # pragma: no cover - no POSIX locks here
+            return
+        path = self.stages / LOCK_FILE
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            try:
+                pid = os.read(fd, 32).decode().strip() or "unknown"
+            finally:
+                os.close(fd)
+            raise ResultError(self.out, f"is in use by process {pid} (another hairocl run "
+                                        f"writes there; wait for it or choose another OUT)"
+                              ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+
+    def __del__(self) -> None:
+        self.release()
+
+    def release(self) -> None:
+        """Give up the lock (also at exit: the OS drops it with the process)."""
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
 
     def _claim(self, capture: Capture, force: bool) -> None:
         run = self.stages / RUN_FILE
@@ -132,23 +205,44 @@ class ResultFolder:
                 theirs = json.loads(run.read_text())
             except (OSError, ValueError):
                 theirs = {}
-            if theirs.get("capture_identity") != self.identity and not force:
-                raise ResultError(self.out, f"holds the results of another capture "
-                                            f"({theirs.get('capture', 'unknown')}); choose another "
-                                            f"OUT or pass --force to replace them")
-        elif (self.out / "strands.npz").exists() and not force:
-            raise ResultError(self.out, "holds strands.npz from an unknown run; choose another "
-                                        "OUT or pass --force to replace it")
-        if force and run.is_file():
-            for p in self.stages.glob("*.npz"):
-                p.unlink()
+            if theirs.get("capture_identity") != self.identity:
+                if not force:
+                    raise ResultError(self.out, f"holds the results of another capture "
+                                                f"({theirs.get('capture', 'unknown')}); choose "
+                                                f"another OUT or pass --force to replace them")
+                self._pending = mine              # replaced on success only (commit)
+                return
+        elif (self.out / "strands.npz").exists():
+            if not force:
+                raise ResultError(self.out, "holds strands.npz from an unknown run; choose "
+                                            "another OUT or pass --force to replace it")
+            self._pending = mine
+            return
         atomic_write_bytes(run, (json.dumps(mine, indent=1) + "\n").encode())
 
+    @property
+    def replacing(self) -> bool:
+        """Whether OUT still holds another run's results that this run will replace."""
+        return self._pending is not None
+
+    def commit(self) -> None:
+        """After a successful run under --force: OUT now belongs to this capture, and the
+        stage files this run neither wrote nor reused (the other capture's) go."""
+        if self._pending is None:
+            return
+        for p in self.stages.glob("*.npz"):
+            if p.name not in self._used:
+                p.unlink()
+        atomic_write_bytes(self.stages / RUN_FILE,
+                           (json.dumps(self._pending, indent=1) + "\n").encode())
+        self._pending = None
+
     def sweep(self) -> list[Path]:
-        """Remove temporaries a killed run left (.NAME.XXXX.tmp and the like)."""
+        """Remove the temporaries a killed run left: only names hairocl makes (TEMP_MARK),
+        never a user's own hidden files."""
         gone = []
-        for p in self.out.rglob(".*.*"):
-            if p.is_file() and (p.suffix in (".tmp", ".usdc", ".exr") and p.name.startswith(".")):
+        for p in self.out.rglob(f".*{TEMP_MARK}*"):
+            if p.is_file():
                 p.unlink()
                 gone.append(p)
         return gone
@@ -165,7 +259,9 @@ class ResultFolder:
             with np.load(p, allow_pickle=False) as z:
                 if "_stamp" not in z.files or str(z["_stamp"]) != stamp:
                     return None
-                return {k: z[k] for k in z.files if k != "_stamp"}
+                arrays = {k: z[k] for k in z.files if k != "_stamp"}
+            self._used.add(p.name)
+            return arrays
         except (OSError, ValueError, zipfile.BadZipFile):
             return None                      # unreadable: recompute, the rename makes it rare
 
@@ -173,6 +269,7 @@ class ResultFolder:
         """Write a stage's arrays with its stamp (stored, not deflated: float fields barely shrink)."""
         data = dict(arrays)
         data["_stamp"] = np.array(stamp)
+        self._used.add(self.path(stage).name)
         return save_npz(self.path(stage), compresslevel=0, **data)
 
     def drop(self, stage: str) -> None:

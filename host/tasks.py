@@ -80,7 +80,7 @@ def execute(task: Task, rt, shared: dict | None = None) -> dict:
         return {"hairs": len(s), "seconds": time.perf_counter() - t0,
                 "reused": s.report["stages_reused"], "device": rt.name}
     config.run.keep_stages = True          # spread ranges read the prepared stages
-    folder = ResultFolder(job.out, capture)
+    folder = ResultFolder(job.out, capture, lock=False)   # the batch shares OUT by design
     hashes = stage_hashes(capture, config)
     if task.kind == "prepare":
         st = _Stages(folder, hashes, lambda m: None)
@@ -131,7 +131,7 @@ def merge(job: Job, ranges: list[tuple[int, int]], devices: list[str]) -> dict:
     config = job.config()
     config.run.keep_stages = True
     capture = load_capture(job.path)
-    folder = ResultFolder(job.out, capture)
+    folder = ResultFolder(job.out, capture, lock=False)   # the batch shares OUT by design
     hashes = stage_hashes(capture, config)
     a = folder.load("roots", hashes["roots"])
     if a is None:

@@ -279,3 +279,94 @@ def test_full_disk_keeps_what_was_written(result, tmp_path, monkeypatch):
     assert (mine / "strands.usdc").read_bytes() == old_usd
     assert np.array_equal(hairocl.load_strands(mine).positions, s.positions, equal_nan=True)
     assert json.loads((mine / "report.json").read_text())["hairs_kept"] == len(s)
+
+
+# issue 15: never delete what hairocl did not write; one run per OUT; --force replaces only
+# on success; OUT never inside the capture
+
+def test_sweep_spares_the_users_files(result, tmp_path):
+    from hairocl.resume import ResultFolder
+    cap, s, out = result
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    users = [mine / ".notes.tmp", mine / "sub" / ".render.exr", mine / "notes.txt",
+             mine / "stages" / ".my.strands.npz.tmp"]
+    for f in users:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text("mine")
+    ours = [mine / ".strands.npz.hairocl-tmp-x1y2.tmp", mine / "hair" / ".0.hair.hairocl-tmp-q.tmp",
+            mine / "stages" / ".volume.npz.hairocl-tmp-z.tmp"]
+    for f in ours:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_bytes(b"half")
+    folder = ResultFolder(mine, cap)
+    folder.release()
+    assert all(f.read_text() == "mine" for f in users)
+    assert not any(f.exists() for f in ours)
+    # a whole run on the folder (every stage reused) keeps them too
+    hairocl.reconstruct(cap, _config(), "portable", progress=False, out=mine)
+    assert all(f.read_text() == "mine" for f in users)
+
+
+def test_out_inside_the_capture_is_refused(capture_copy):
+    cap = hairocl.load_capture(capture_copy)
+    for out, says in ((capture_copy / "results", "inside the capture"),
+                      (capture_copy, "is the capture folder")):
+        with pytest.raises(ResultError, match=says):
+            hairocl.reconstruct(cap, _config(), "portable", progress=False, out=out)
+    assert not (capture_copy / "results").exists() and not (capture_copy / "stages").exists()
+
+
+def test_one_run_per_out(result, tmp_path):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    from hairocl.resume import ResultFolder
+    cap, s, out = result
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    held = ResultFolder(mine, cap)
+    with pytest.raises(ResultError, match=f"is in use by process {os.getpid()}"):
+        ResultFolder(mine, cap)
+    r = CliRunner().invoke(main, ["reconstruct", str(cap.path), str(mine)] +
+                           [a for o in SETTINGS for a in ("--set", o)])
+    assert r.exit_code == 2 and f"in use by process {os.getpid()}" in r.output
+    held.release()
+    ResultFolder(mine, cap).release()          # free again
+
+
+def test_failed_force_keeps_the_old_results(result, tmp_path, monkeypatch):
+    """--force checks the new capture first and replaces OUT only when the run succeeds."""
+    import importlib
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    rec = importlib.import_module("hairocl.reconstruct")
+    cap, s, out = result
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    other = hairocl.synth.make_capture(tmp_path / "other", "small", progress=False, frames=2,
+                                       hairs=60, cameras=3, seed=5)
+    run_json = (mine / "stages" / "run.json").read_text()
+    stages = sorted(p.name for p in (mine / "stages").glob("*.npz"))
+
+    def boom(*a, **k):
+        raise RuntimeError("the run failed")
+
+    monkeypatch.setattr(rec, "prepare", boom)
+    with pytest.raises(RuntimeError):
+        hairocl.reconstruct(hairocl.load_capture(other), _config(), "portable",
+                            progress=False, out=mine, force=True)
+    assert (mine / "stages" / "run.json").read_text() == run_json
+    assert sorted(p.name for p in (mine / "stages").glob("*.npz")) == stages
+    assert np.array_equal(hairocl.load_strands(mine).positions, s.positions, equal_nan=True)
+    # evaluate against the other capture says that OUT is not its result
+    r = CliRunner().invoke(main, ["evaluate", str(mine), str(other), "--frames", "0"])
+    assert "holds results made from" in r.output
+    monkeypatch.undo()
+    hairocl.reconstruct(hairocl.load_capture(other), _config(), "portable", progress=False,
+                        out=mine, force=True)
+    assert str(Path(other).resolve()) in (mine / "stages" / "run.json").read_text()
+    from hairocl.resume import stage_hashes
+    mine_stamps = set(stage_hashes(hairocl.load_capture(other), _config()).values())
+    for p in (mine / "stages").glob("*.npz"):
+        with np.load(p) as z:
+            assert str(z["_stamp"]).split(":")[0] in mine_stamps, p.name
