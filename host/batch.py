@@ -88,6 +88,16 @@ def run_batch(manifest: str | Path | Manifest, engine: str = "local",
     return outcomes
 
 
+# failures that another attempt cannot mend: the capture, the config, the manifest or OUT
+# is at fault, and says so (retrying them only repeats the message and the wait)
+INPUT_ERRORS = ("CaptureError", "ConfigError", "ResultError", "ManifestError", "GroomError")
+
+
+def input_error(info: str) -> bool:
+    """Whether a task's failure (its 'TypeName: message' line) is the input's fault."""
+    return info.split(":", 1)[0].strip() in INPUT_ERRORS
+
+
 def _drive(eng, todo: list[Outcome], retries: int, progress: bool, on_event) -> None:
     """The scheduling loop: hand tasks to idle workers, react to what comes back."""
     bar = None
@@ -154,7 +164,7 @@ def _drive(eng, todo: list[Outcome], retries: int, progress: bool, on_event) -> 
             o.errors.append(f"{task.describe()}, attempt {task.attempt + 1}: {info}")
             if progress:
                 print(f"{task.describe()}: {status}: {str(info).splitlines()[0]}", file=sys.stderr)
-            if task.attempt < retries:
+            if task.attempt < retries and not input_error(str(info)):
                 queue.append(Task(next(ids), task.job, task.kind, task.lo, task.hi,
                                   task.attempt + 1))
             else:

@@ -84,7 +84,8 @@ class RayEngine:
                 events.append(("died", task, f"actor {w} died: {str(exc).splitlines()[0]}"))
                 self.actors[w] = self._new()
             except self.ray.exceptions.RayTaskError as exc:
-                events.append(("fail", task, str(exc.cause if exc.cause else exc)))
+                cause = exc.cause if exc.cause else exc
+                events.append(("fail", task, f"{type(cause).__name__}: {cause}"))
         return events
 
     def forget(self, job_index: int) -> None:

@@ -1,5 +1,5 @@
 """The batch host: manifests, the local pool (two PoCL workers), a spread capture, a
-killed worker, retries of a failing capture, skipping finished work, and Ray."""
+killed worker, no retries of an input error, skipping finished work, and Ray."""
 
 from __future__ import annotations
 
@@ -121,7 +121,9 @@ def test_a_killed_worker_is_replaced_and_its_capture_completes(captures, tmp_pat
         _same(tmp_path / "out" / f"cap{i}", refs[i])
 
 
-def test_a_failing_capture_is_retried_and_the_others_go_on(captures, tmp_path):
+def test_an_input_error_is_not_retried_and_the_others_go_on(captures, tmp_path):
+    """A broken capture fails once (another attempt cannot mend its file: issue 15); the
+    retries are for workers that die (test above) and other transient faults."""
     from click.testing import CliRunner
     from hairocl.cli import main
     root, refs = captures
@@ -133,7 +135,7 @@ def test_a_failing_capture_is_retried_and_the_others_go_on(captures, tmp_path):
     r = CliRunner().invoke(main, ["batch", str(m), "--device", "portable", "--workers", "2"])
     assert r.exit_code == 1, r.output
     import re
-    assert re.search(r"^broken\s+failed\s+3\s", r.output, re.M), r.output
+    assert re.search(r"^broken\s+failed\s+1\s", r.output, re.M), r.output
     assert re.search(r"^cap1\s+done\s+1\s", r.output, re.M), r.output
     assert "cameras.json: not valid JSON" in r.output
     _same(tmp_path / "out" / "cap1", refs[1])
@@ -159,8 +161,8 @@ def test_one_workers_ranges_load_the_prepared_stages_once(captures, tmp_path, mo
     from disk once, and the merged strands still match a single run."""
     from hairocl.device import get_runtime
     from hairocl.resume import ResultFolder
-    from host import tasks
-    from host.manifest import Job
+    from hairocl.host import tasks
+    from hairocl.host.manifest import Job
     root, refs = captures
     job = Job(0, root / "cap0", tmp_path / "out", overrides=dict(SET), spread=True)
     rt = get_runtime("portable")
@@ -177,3 +179,13 @@ def test_one_workers_ranges_load_the_prepared_stages_once(captures, tmp_path, mo
     _same(tmp_path / "out", refs[0])
     tasks.execute(tasks.Task(9, job, "prepare"), rt)   # other work frees the kept arrays
     assert tasks._LAST == {}
+
+
+def test_input_errors_are_told_from_transient_ones():
+    from hairocl.host.batch import input_error
+    assert input_error("CaptureError: /c/cameras.json: not valid JSON\\nTraceback ...")
+    assert input_error("ConfigError: override: roots.count = 0: must be at least 1")
+    assert input_error("ResultError: /o: is in use by process 12")
+    assert not input_error("MemoryError: ")
+    assert not input_error("RuntimeError: clEnqueueNDRangeKernel failed")
+    assert not input_error("actor 3 died: ...")
