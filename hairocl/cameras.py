@@ -279,12 +279,23 @@ def _colmap_camera_name(image_name: str) -> str:
     return parts[0] if len(parts) > 1 else Path(image_name).stem
 
 
-def _colmap_assemble(path: Path, intr: dict, images: list) -> list[Camera]:
+def _colmap_assemble(path: Path, intr: dict, images: list, ipath: Path | None = None
+                     ) -> list[Camera]:
+    """Cameras from COLMAP's intrinsics (``path``: cameras.txt/.bin) and image poses
+    (``ipath``: images.txt/.bin, which a pose's fault is blamed on)."""
     cams: dict[str, Camera] = {}
+    ipath = ipath or path
     for qvec, tvec, cam_id, img_name in images:
         name = _colmap_camera_name(img_name)
         if name in cams:
             continue
+        q = np.asarray(qvec, np.float64)
+        if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+            raise CaptureError(ipath, f"image '{img_name}': the quaternion "
+                                      f"{' '.join(f'{v:g}' for v in q)} is not a rotation "
+                                      f"(zero or not finite)")
+        if not np.all(np.isfinite(np.asarray(tvec, np.float64))):
+            raise CaptureError(ipath, f"image '{img_name}': the translation is not finite")
         if cam_id not in intr:
             raise CaptureError(path, f"image '{img_name}' names camera id {cam_id}, "
                                      f"which cameras.{path.suffix[1:] or 'txt'} lacks")
@@ -332,7 +343,7 @@ def _read_colmap_txt(d: Path) -> list[Camera]:
         except (ValueError, IndexError):
             raise CaptureError(ipath, f"image entry {i // 2}: not 'IMAGE_ID QW QX QY QZ "
                                       f"TX TY TZ CAMERA_ID NAME'") from None
-    return _colmap_assemble(cpath, intr, images)
+    return _colmap_assemble(cpath, intr, images, ipath)
 
 
 def _read_colmap_bin(d: Path) -> list[Camera]:
@@ -364,7 +375,7 @@ def _read_colmap_bin(d: Path) -> list[Camera]:
             images.append((vals[1:5], vals[5:8], vals[8], img_name))
     except (struct.error, ValueError) as exc:
         raise CaptureError(d, f"truncated or malformed COLMAP binary model ({exc})") from None
-    return _colmap_assemble(cpath, intr, images)
+    return _colmap_assemble(cpath, intr, images, ipath)
 
 
 def write_colmap(cams: Sequence[Camera], model_dir: str | Path, binary: bool = False) -> None:
@@ -438,15 +449,49 @@ def read_opencv_yaml(intri: str | Path, extri: str | Path | None = None) -> list
     """
     import cv2
     ipath = Path(intri)
-    if not ipath.is_file():
-        raise CaptureError(ipath, "file is missing")
-    fs_i = cv2.FileStorage(str(ipath), cv2.FILE_STORAGE_READ)
-    if not fs_i.isOpened():
-        raise CaptureError(ipath, "not readable as OpenCV FileStorage")
     epath = Path(extri) if extri else ipath
-    fs_e = fs_i if extri is None else cv2.FileStorage(str(epath), cv2.FILE_STORAGE_READ)
-    if not fs_e.isOpened():
-        raise CaptureError(epath, "not readable as OpenCV FileStorage")
+    fs_i = _open_storage(ipath)
+    fs_e = fs_i if extri is None else _open_storage(epath)
+    try:
+        return _yaml_cameras(fs_i, fs_e, ipath, epath)
+    except cv2.error as exc:          # a node of the wrong kind (a number where a list goes)
+        raise CaptureError(ipath if fs_e is fs_i else f"{ipath} / {epath}",
+                           f"malformed OpenCV FileStorage ({_cv_reason(exc)})") from None
+
+
+def _cv_reason(exc: BaseException) -> str:
+    """The user's part of an OpenCV error: the parser's 'file(line): fault', or what an
+    assertion wanted, without OpenCV's source paths."""
+    import re
+    text = str(exc)
+    m = re.search(r"\(-\d+:([^)]*)\)\s*(.*?) in function '(.*)'", text, re.S)
+    if m:
+        kind, what, where = m.groups()
+        return where.strip() if kind.startswith("Parsing") else \
+            f"a value of the wrong kind: {what.strip()} failed"
+    return text.strip().splitlines()[-1] if text.strip() else type(exc).__name__
+
+
+def _open_storage(path: Path):
+    """An OpenCV FileStorage for reading, or CaptureError: missing, empty or not YAML/XML."""
+    import cv2
+    if not path.is_file():
+        raise CaptureError(path, "file is missing")
+    if path.stat().st_size == 0:
+        raise CaptureError(path, "file is empty")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:       # OpenCV's parser raises on bad syntax
+        cause = exc.__cause__ or exc.__context__ or exc
+        raise CaptureError(path, f"not readable as OpenCV FileStorage "
+                                 f"({_cv_reason(cause)})") from None
+    if not fs.isOpened():
+        raise CaptureError(path, "not readable as OpenCV FileStorage")
+    return fs
+
+
+def _yaml_cameras(fs_i, fs_e, ipath: Path, epath: Path) -> list[Camera]:
+    """The cameras of read_opencv_yaml's two layouts, from opened storages."""
     cams = []
     seq = fs_i.getNode("cameras")
     if not seq.empty() and seq.isSeq():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 import sys
 import threading
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -190,8 +191,32 @@ class Capture:
         """Ground-truth arrays of a synthetic capture (``positions`` [S, F, P, 3] metres)."""
         if self.groundtruth_path is None:
             return None
-        with np.load(self.groundtruth_path) as z:
-            return {k: z[k] for k in z.files}
+        p = self.groundtruth_path
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                gt = {k: z[k] for k in z.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise CaptureError(p, f"not a readable .npz archive (truncated or damaged: "
+                                  f"{type(exc).__name__}: {exc})") from None
+        pos = gt.get("positions")
+        if pos is None:
+            raise CaptureError(p, "has no 'positions' array")
+        if pos.ndim != 4 or pos.shape[-1] != 3:
+            raise CaptureError(p, f"positions has shape {pos.shape}; expected [strands, frames, "
+                                  f"points, 3]")
+        if pos.shape[1] != self.n_frames:
+            raise CaptureError(p, f"positions has {pos.shape[1]} frames; the capture has "
+                                  f"{self.n_frames}")
+        if np.isinf(pos).any():
+            raise CaptureError(p, "positions holds infinite values (NaN pads, inf does not)")
+        return gt
+
+    def _truth_line(self) -> str:
+        gt = self.groundtruth()            # opened, so that info finds a damaged file
+        if gt is None:
+            return "none"
+        S, F, P, _ = gt["positions"].shape
+        return f"groundtruth/strands.npz: {S} strands of up to {P} points over {F} frames"
 
     def summary(self) -> str:
         """A human-readable description for ``hairocl info``."""
@@ -207,7 +232,7 @@ class Capture:
                  f"{len(self.scalp.faces)} faces, {self.scalp_kind}"
                  + (f", face {np.round(self.face, 3).tolist()}" if self.face is not None else ""),
                  f"masks     {'given' if self.mask_paths else 'none (chroma keying)'}",
-                 f"truth     {'groundtruth/strands.npz' if self.groundtruth_path else 'none'}"]
+                 f"truth     {self._truth_line()}"]
         lo, hi = self.scalp.bounds
         lines.append(f"bounds    scalp {np.round(lo, 3).tolist()} .. {np.round(hi, 3).tolist()} m")
         return "\n".join(lines)

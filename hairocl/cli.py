@@ -59,9 +59,10 @@ def info(capture: Path) -> None:
     from .capture import load_capture
     try:
         cap = load_capture(capture)
+        text = cap.summary()
     except CaptureError as exc:
         _fail(str(exc))
-    click.echo(cap.summary())
+    click.echo(text)
 
 
 @main.command()

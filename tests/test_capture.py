@@ -245,3 +245,46 @@ def test_a_whole_head_mesh_is_detected_when_the_capture_does_not_say(capture_cop
     cap_faces = np.nonzero(m.triangles_center[:, 2] > m.bounds[:, 2].mean() - 0.01)[0]
     m.submesh([cap_faces], append=True).export(capture_copy / "scalp.obj")
     assert hairocl.load_capture(capture_copy).scalp_kind == "scalp"
+
+
+# issue 15: the right message, naming the file, instead of a traceback
+
+def test_damaged_groundtruth_is_named_by_info(capture_copy):
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    r = CliRunner().invoke(main, ["info", str(capture_copy)])
+    assert r.exit_code == 0 and "strands of up to" in r.output, r.output
+    gt = capture_copy / "groundtruth" / "strands.npz"
+    gt.write_bytes(gt.read_bytes()[: gt.stat().st_size // 2])        # truncated
+    r = CliRunner().invoke(main, ["info", str(capture_copy)])
+    assert r.exit_code == 2 and f"{gt}: not a readable .npz archive" in r.output, r.output
+    assert "Traceback" not in r.output
+    np.savez(gt, positions=np.zeros((3, 99, 4, 3)))                  # wrong frame count
+    with pytest.raises(CaptureError, match="positions has 99 frames"):
+        hairocl.load_capture(capture_copy).groundtruth()
+
+
+@pytest.mark.parametrize("text, says", [
+    ("", "file is empty"),
+    ("%YAML:1.0\n---\ncameras: [ {name: a, K: [1,2\n", r"not readable as OpenCV FileStorage \("),
+    ("%YAML:1.0\n---\nnames: 5\n", "malformed OpenCV FileStorage"),
+])
+def test_bad_opencv_yaml_is_one_message(tmp_path, text, says):
+    from hairocl.cameras import read_opencv_yaml
+    p = tmp_path / "intri.yml"
+    p.write_text(text)
+    with pytest.raises(CaptureError, match=f"intri.yml: {says}") as e:
+        read_opencv_yaml(p)
+    assert "/io/opencv" not in str(e.value)                          # no OpenCV source paths
+
+
+def test_a_zero_colmap_quaternion_blames_images_txt(tmp_path):
+    from hairocl.cameras import Camera, read_colmap, write_colmap
+    K = np.array([[50.0, 0, 31.5], [0, 50, 23.5], [0, 0, 1]])
+    cams = [Camera(n, 64, 48, K, np.zeros(5), np.eye(3), np.array([x, 0, 1.0]))
+            for n, x in (("a", 0.0), ("b", 0.1))]
+    write_colmap(cams, tmp_path)
+    p = tmp_path / "images.txt"
+    p.write_text(p.read_text().replace("1 1.0 0.0 0.0 0.0", "1 0 0 0 0", 1))
+    with pytest.raises(CaptureError, match=r"images.txt: image 'a/.*quaternion 0 0 0 0"):
+        read_colmap(tmp_path)
