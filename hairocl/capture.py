@@ -18,7 +18,7 @@ import numpy as np
 
 from .cameras import Camera, check_camera, read_cameras_json, read_colmap, read_opencv_yaml
 from .errors import CaptureError
-from .io import IMAGE_SUFFIXES, check_image_file, read_image
+from .io import check_image_file, read_image
 
 if sys.version_info >= (3, 11):
     import tomllib

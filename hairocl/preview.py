@@ -154,7 +154,6 @@ def write_previews(strands, capture: Capture, out: str | Path, frames: list[int]
                    progress: bool = False) -> list[Path]:
     """OUT/previews: strands over the input views and from a new view for chosen frames, and
     an animation over every frame (a view beside the new view); each hair keeps its colour."""
-    import cv2
     from .export import hair_colours
     out = Path(out)
     F = strands.n_frames

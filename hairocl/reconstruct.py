@@ -323,7 +323,6 @@ def write_result(strands: Strands, capture: Capture, out: str | Path, config: Co
                  progress: bool = False) -> Path:
     """The result folder: the formats of run.formats, previews, config.toml, report.json
     (last, so a folder with a report is complete). Skipped when an identical one is there."""
-    import hashlib
     import json
     from .export import parse_frames
     from .preview import write_previews

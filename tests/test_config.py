@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from hairocl.config import Config, ConfigError
+from devices import DEVICE
 
 
 def test_paper_defaults():
@@ -129,11 +130,11 @@ def test_capture_indices_checked_before_any_stage(small_capture_dir, tmp_path):
     out = tmp_path / "out"
     cfg = Config().with_overrides([f"run.preview_cameras={cap.n_cameras + 5}"])
     with pytest.raises(ConfigError, match=r"run.preview_cameras: cameras .* there are cameras"):
-        hairocl.reconstruct(cap, cfg, "portable", progress=False, out=out)
+        hairocl.reconstruct(cap, cfg, DEVICE, progress=False, out=out)
     assert not out.exists()
     cfg = Config().with_overrides([f"run.preview_frames=0,{cap.n_frames}"])
     with pytest.raises(ConfigError, match="the strands have frames"):
-        hairocl.reconstruct(cap, cfg, "portable", progress=False, out=out)
+        hairocl.reconstruct(cap, cfg, DEVICE, progress=False, out=out)
 
 
 def test_sizes_the_machine_cannot_hold_are_refused_up_front(small_capture_dir, tmp_path):
@@ -147,10 +148,10 @@ def test_sizes_the_machine_cannot_hold_are_refused_up_front(small_capture_dir, t
     with pytest.raises(ConfigError, match=r"volume stage needs up to .* PiB .*voxel_size = 1e-05"
                                           r".*this machine has"):
         hairocl.reconstruct(cap, Config().with_overrides(["volume.voxel_size=1e-5"]),
-                            "portable", progress=False, out=out)
+                            DEVICE, progress=False, out=out)
     assert time.perf_counter() - t0 < 5 and not out.exists()
     with pytest.raises(ConfigError, match=r"growth stage .*roots.count = 10000000"):
-        hairocl.reconstruct(cap, Config().with_overrides(["roots.count=1e7"]), "portable",
+        hairocl.reconstruct(cap, Config().with_overrides(["roots.count=1e7"]), DEVICE,
                             progress=False)
     # and the estimate of a run that fits is not refused (the defaults on the small preset)
     from hairocl.memory import check_fits, needs, physical_memory
@@ -170,4 +171,4 @@ def test_no_signal_fails_with_its_reason(capture_copy):
         cv2.imwrite(str(png), np.full_like(img, (40, 160, 30)))
     cap = hairocl.load_capture(capture_copy)
     with pytest.raises(CaptureError, match="no orientation signal"):
-        hairocl.reconstruct(cap, Config(), "portable", progress=False)
+        hairocl.reconstruct(cap, Config(), DEVICE, progress=False)

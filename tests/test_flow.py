@@ -11,6 +11,7 @@ import pytest
 import hairocl
 from hairocl.config import GrowthConfig
 from hairocl.flow import backward_flow
+from devices import DEVICE
 
 SHIFT = np.array([1.5, -0.75])   # px a frame: frame k is frame 0 moved by k * SHIFT
 FLOW_TOL_PX = 0.15               # median error of the recovered backward flow
@@ -61,7 +62,7 @@ def test_reconstruct_with_the_flow_term(small_capture_dir, tmp_path):
             "run.previews=false"]
     on = hairocl.Config().with_overrides(fast + ["growth.alpha5=0.1"])
     out = tmp_path / "out"
-    s = hairocl.reconstruct(cap, on, "portable", progress=False, out=out)
+    s = hairocl.reconstruct(cap, on, DEVICE, progress=False, out=out)
     assert (out / "stages" / "flow.npz").is_file()
     report = json.loads((out / "report.json").read_text())
     assert report["seconds"]["flow"] > 0
@@ -69,7 +70,7 @@ def test_reconstruct_with_the_flow_term(small_capture_dir, tmp_path):
         assert z["flow"].shape == (cap.n_frames, cap.n_cameras, cap.cameras[0].height,
                                    cap.cameras[0].width, 2)
         assert np.abs(z["flow"][1:]).max() > 0.1 and np.all(z["flow"][0] == 0)
-    off = hairocl.reconstruct(cap, hairocl.Config().with_overrides(fast), "portable",
+    off = hairocl.reconstruct(cap, hairocl.Config().with_overrides(fast), DEVICE,
                               progress=False)
     assert len(s) > 20 and np.isfinite(s.noise).all()
     n = min(len(s), len(off))

@@ -14,6 +14,7 @@ import pytest
 
 import hairocl
 from hairocl.host import ManifestError, load_manifest, run_batch, summary_table
+from devices import DEVICE
 
 # E_F on (growth.alpha5): a spread capture's grow tasks must get the prepare task's
 # optical flow (from OUT/stages, or Ray's object store) to match a single run
@@ -43,7 +44,7 @@ def captures(tmp_path_factory):
         path = hairocl.synth.make_capture(root / f"cap{i}", "small", progress=False, frames=2,
                                           hairs=120, cameras=4, seed=11 + i)
         cfg = hairocl.Config().with_overrides(SET)
-        refs.append(hairocl.reconstruct(hairocl.load_capture(path), cfg, "portable",
+        refs.append(hairocl.reconstruct(hairocl.load_capture(path), cfg, DEVICE,
                                         progress=False))
     return root, refs
 
@@ -90,7 +91,7 @@ def test_local_pool_matches_single_runs_and_skips_after(captures, tmp_path):
     root, refs = captures
     m = _setup(tmp_path, root, spread=(False, True))
     seen = []
-    out = run_batch(m, "local", ["portable", "portable"], progress=False,
+    out = run_batch(m, "local", [DEVICE, DEVICE], progress=False,
                     on_event=lambda kind, task, info: seen.append((kind, task.kind)))
     assert [o.status for o in out] == ["done", "done"], summary_table(out)
     for i in range(2):
@@ -98,7 +99,7 @@ def test_local_pool_matches_single_runs_and_skips_after(captures, tmp_path):
     assert ("done", "grow") in seen and ("done", "prepare") in seen   # cap1 was spread
     spread = hairocl.load_strands(tmp_path / "out" / "cap1").report["spread"]
     assert len(spread["ranges"]) >= 2
-    again = run_batch(m, "local", ["portable", "portable"], progress=False)
+    again = run_batch(m, "local", [DEVICE, DEVICE], progress=False)
     assert [o.status for o in again] == ["skipped", "skipped"]
 
 
@@ -114,7 +115,7 @@ def test_a_killed_worker_is_replaced_and_its_capture_completes(captures, tmp_pat
             killed.append(pid)
             threading.Timer(1.5, os.kill, (pid, signal.SIGKILL)).start()
 
-    out = run_batch(m, "local", ["portable", "portable"], progress=False, on_event=on_event)
+    out = run_batch(m, "local", [DEVICE, DEVICE], progress=False, on_event=on_event)
     assert [o.status for o in out] == ["done", "done"], summary_table(out)
     assert out[0].attempts == 2 and "exit code -9" in out[0].errors[0]
     for i in range(2):
@@ -132,7 +133,7 @@ def test_an_input_error_is_not_retried_and_the_others_go_on(captures, tmp_path):
     os.symlink(root / "cap1", tmp_path / "cap1")
     m = _manifest(tmp_path, [{"path": "broken", "out": "out/broken"},
                              {"path": "cap1", "out": "out/cap1"}], retries=2)
-    r = CliRunner().invoke(main, ["batch", str(m), "--device", "portable", "--workers", "2"])
+    r = CliRunner().invoke(main, ["batch", str(m), "--device", DEVICE, "--workers", "2"])
     assert r.exit_code == 1, r.output
     import re
     assert re.search(r"^broken\s+failed\s+1\s", r.output, re.M), r.output
@@ -148,7 +149,7 @@ def test_ray_local_cluster_matches_single_runs(captures, tmp_path):
     m = _setup(tmp_path, root, spread=(True, False))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        out = run_batch(m, "ray", ["portable", "portable"], progress=False)
+        out = run_batch(m, "ray", [DEVICE, DEVICE], progress=False)
     finally:
         ray.shutdown()
     assert [o.status for o in out] == ["done", "done"], summary_table(out)
@@ -165,7 +166,7 @@ def test_one_workers_ranges_load_the_prepared_stages_once(captures, tmp_path, mo
     from hairocl.host.manifest import Job
     root, refs = captures
     job = Job(0, root / "cap0", tmp_path / "out", overrides=dict(SET), spread=True)
-    rt = get_runtime("portable")
+    rt = get_runtime(DEVICE)
     info = tasks.execute(tasks.Task(0, job, "prepare"), rt)
     loads: list[str] = []
     real = ResultFolder.load
@@ -175,7 +176,7 @@ def test_one_workers_ranges_load_the_prepared_stages_once(captures, tmp_path, mo
     for i, (lo, hi) in enumerate(ranges):
         tasks.execute(tasks.Task(1 + i, job, "grow", lo, hi), rt)
     assert loads.count("maps") == 1 and loads.count("flow") == 1, loads
-    tasks.merge(job, ranges, ["portable"])
+    tasks.merge(job, ranges, [DEVICE])
     _same(tmp_path / "out", refs[0])
     tasks.execute(tasks.Task(9, job, "prepare"), rt)   # other work frees the kept arrays
     assert tasks._LAST == {}

@@ -21,6 +21,7 @@ from hairocl.errors import ResultError
 from hairocl.export import hair_colours
 
 from reference_hair import read_hair, read_ply_polylines
+from devices import DEVICE
 
 SETTINGS = ["roots.count=600", "growth.max_length=0.3", "run.checkpoint_seconds=0.05"]
 
@@ -34,7 +35,7 @@ def result(small_capture_dir, tmp_path_factory):
     """One unbroken run into a result folder (read-only by convention)."""
     out = tmp_path_factory.mktemp("result") / "out"
     cap = hairocl.load_capture(small_capture_dir)
-    s = hairocl.reconstruct(cap, _config(), "portable", progress=False, out=out)
+    s = hairocl.reconstruct(cap, _config(), DEVICE, progress=False, out=out)
     return cap, s, out
 
 
@@ -190,11 +191,11 @@ def test_second_run_skips_and_a_change_redoes(result, tmp_path):
     mine = tmp_path / "out"
     shutil.copytree(out, mine)
     t0 = time.perf_counter()
-    again = hairocl.reconstruct(cap, _config(), "portable", progress=False, out=mine)
+    again = hairocl.reconstruct(cap, _config(), DEVICE, progress=False, out=mine)
     assert again.report["stages_reused"] == ["maps", "volume", "roots", "growth"]
     assert np.array_equal(again.positions, s.positions, equal_nan=True)
     assert time.perf_counter() - t0 < 0.5 * sum(s.report["seconds"].values())
-    changed = hairocl.reconstruct(cap, _config(["growth.max_length=0.2"]), "portable",
+    changed = hairocl.reconstruct(cap, _config(["growth.max_length=0.2"]), DEVICE,
                                   progress=False, out=mine)
     assert changed.report["stages_reused"] == ["maps", "volume"]
     assert changed.point_count.max() <= 251
@@ -209,7 +210,7 @@ def test_kill_during_growth_then_resume(result, tmp_path):
     for name in ("run.json", "maps.npz", "volume.npz", "roots.npz"):
         shutil.copy(out / "stages" / name, mine / "stages" / name)
     cmd = [sys.executable, "-m", "hairocl.cli", "reconstruct", str(cap.path), str(mine),
-           "--device", "portable"] + [a for o in SETTINGS for a in ("--set", o)]
+           "--device", DEVICE] + [a for o in SETTINGS for a in ("--set", o)]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     partial = mine / "stages" / "growth.partial.npz"
     deadline = time.monotonic() + 120
@@ -240,7 +241,7 @@ def test_another_captures_results_are_refused(result, tmp_path):
                                        hairs=60, cameras=3, seed=5)
     before = (out / "strands.npz").read_bytes()
     with pytest.raises(ResultError, match="another capture"):
-        hairocl.reconstruct(hairocl.load_capture(other), _config(), "portable",
+        hairocl.reconstruct(hairocl.load_capture(other), _config(), DEVICE,
                             progress=False, out=out)
     r = CliRunner().invoke(main, ["reconstruct", str(other), str(out)])
     assert r.exit_code == 2 and str(out) in r.output and "--force" in r.output
@@ -271,7 +272,7 @@ def test_full_disk_keeps_what_was_written(result, tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
     monkeypatch.setattr(hairocl.export, "write_usd", full)
-    args = ["reconstruct", str(cap.path), str(mine), "--device", "portable",
+    args = ["reconstruct", str(cap.path), str(mine), "--device", DEVICE,
             "--set", "run.animation=gif"] + [a for o in SETTINGS for a in ("--set", o)]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 2, r.output
@@ -304,7 +305,7 @@ def test_sweep_spares_the_users_files(result, tmp_path):
     assert all(f.read_text() == "mine" for f in users)
     assert not any(f.exists() for f in ours)
     # a whole run on the folder (every stage reused) keeps them too
-    hairocl.reconstruct(cap, _config(), "portable", progress=False, out=mine)
+    hairocl.reconstruct(cap, _config(), DEVICE, progress=False, out=mine)
     assert all(f.read_text() == "mine" for f in users)
 
 
@@ -313,7 +314,7 @@ def test_out_inside_the_capture_is_refused(capture_copy):
     for out, says in ((capture_copy / "results", "inside the capture"),
                       (capture_copy, "is the capture folder")):
         with pytest.raises(ResultError, match=says):
-            hairocl.reconstruct(cap, _config(), "portable", progress=False, out=out)
+            hairocl.reconstruct(cap, _config(), DEVICE, progress=False, out=out)
     assert not (capture_copy / "results").exists() and not (capture_copy / "stages").exists()
 
 
@@ -353,7 +354,7 @@ def test_failed_force_keeps_the_old_results(result, tmp_path, monkeypatch):
 
     monkeypatch.setattr(rec, "prepare", boom)
     with pytest.raises(RuntimeError):
-        hairocl.reconstruct(hairocl.load_capture(other), _config(), "portable",
+        hairocl.reconstruct(hairocl.load_capture(other), _config(), DEVICE,
                             progress=False, out=mine, force=True)
     assert (mine / "stages" / "run.json").read_text() == run_json
     assert sorted(p.name for p in (mine / "stages").glob("*.npz")) == stages
@@ -362,7 +363,7 @@ def test_failed_force_keeps_the_old_results(result, tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["evaluate", str(mine), str(other), "--frames", "0"])
     assert "holds results made from" in r.output
     monkeypatch.undo()
-    hairocl.reconstruct(hairocl.load_capture(other), _config(), "portable", progress=False,
+    hairocl.reconstruct(hairocl.load_capture(other), _config(), DEVICE, progress=False,
                         out=mine, force=True)
     assert str(Path(other).resolve()) in (mine / "stages" / "run.json").read_text()
     from hairocl.resume import stage_hashes

@@ -11,6 +11,7 @@ import pytest
 import hairocl
 from hairocl.strands import noise_measure, noise_threshold
 from hairocl.config import NoiseConfig
+from devices import DEVICE
 
 FAST = ["roots.count=600", "growth.max_length=0.06"]
 
@@ -19,7 +20,7 @@ FAST = ["roots.count=600", "growth.max_length=0.06"]
 def result(small_capture_dir):
     cap = hairocl.load_capture(small_capture_dir)
     cfg = hairocl.Config().with_overrides(FAST)
-    return cap, hairocl.reconstruct(cap, cfg, "portable", progress=False)
+    return cap, hairocl.reconstruct(cap, cfg, DEVICE, progress=False)
 
 
 def test_strands_keep_the_contract(result, tmp_path):
@@ -51,7 +52,7 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     precision, recall and F1 are held about 0.035 under what the defaults reach (measured
     P 0.69, R 0.58, F1 0.63, length 0.82, jitter 0.80 mm against 0.69 true)."""
     cap = hairocl.load_capture(small_capture_dir)
-    s = hairocl.reconstruct(cap, device="portable", progress=False)
+    s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
     assert m["precision@3mm,30deg"] >= 0.65, m
     assert 0.7 <= m["length_ratio"] <= 1.3, m
@@ -65,14 +66,23 @@ def test_batches_do_not_change_the_result(result):
     any batch size gives the same strands, bit for bit."""
     cap, s = result
     cfg = hairocl.Config().with_overrides(FAST + ["growth.batch_size=37"])
-    b = hairocl.reconstruct(cap, cfg, "portable", progress=False)
+    b = hairocl.reconstruct(cap, cfg, DEVICE, progress=False)
     assert len(s) > 100 and np.array_equal(b.root_index, s.root_index)
     assert np.array_equal(b.positions, s.positions, equal_nan=True)
 
 
 def test_roots_stay_on_the_scalp_in_every_frame(result):
-    _, s = result
+    """Every hair's first point lies on the capture's scalp mesh, in every frame (the same
+    point: roots are fixed to the scalp), not merely equal across frames."""
+    cap, s = result
+    roots = s.positions[:, :, 0].reshape(-1, 3).astype(np.float64)
+    assert np.all(np.isfinite(roots))
+    _, dist, _ = cap.scalp.nearest.on_surface(roots)
+    assert dist.max() < 1e-5, dist.max()                   # on the mesh (float32 positions)
     assert np.allclose(s.positions[:, :, 0], s.positions[:, :1, 0])
+    # and the test can fail: a hair's first point lifted 1 mm off the scalp is noticed
+    lifted = roots + 1e-3 * cap.scalp.face_normals[cap.scalp.nearest.on_surface(roots)[2]]
+    assert cap.scalp.nearest.on_surface(lifted)[1].min() > 5e-4
 
 
 def test_noise_measure_matches_eq10():
@@ -100,7 +110,7 @@ def test_static_capture(tmp_path):
                                       hairs=150)
     cap = hairocl.load_capture(path)
     s = hairocl.reconstruct(cap, hairocl.Config().with_overrides(
-        ["roots.count=300", "growth.max_length=0.03"]), "portable", progress=False)
+        ["roots.count=300", "growth.max_length=0.03"]), DEVICE, progress=False)
     assert s.positions.shape[1] == 1 and len(s) > 5
     assert np.all(s.noise == 0)
 
@@ -109,7 +119,7 @@ def test_cli_reconstruct_and_evaluate(small_capture_dir, tmp_path):
     from click.testing import CliRunner
     from hairocl.cli import main
     out = tmp_path / "out"
-    args = ["reconstruct", str(small_capture_dir), str(out), "--device", "portable"]
+    args = ["reconstruct", str(small_capture_dir), str(out), "--device", DEVICE]
     for o in FAST:
         args += ["--set", o.replace("roots.count=600", "roots.count=300")]
     r = CliRunner().invoke(main, args)

@@ -7,6 +7,7 @@ import pytest
 
 import hairocl
 from hairocl.segment import BACKGROUND, HAIR, SKIN, key_image, segment
+from devices import DEVICE
 
 
 def _patch(rgb):
@@ -46,7 +47,7 @@ def test_maps_cli_writes_exr_and_masks(tmp_path):
     cap_dir = hairocl.synth.make_capture(tmp_path / "cap", "small", progress=False, cameras=2,
                                          frames=1, width=96, height=72, hairs=80)
     r = CliRunner().invoke(main, ["maps", str(cap_dir), str(tmp_path / "out"),
-                                  "--set", "orientation.angles=16", "--device", "portable"])
+                                  "--set", "orientation.angles=16", "--device", DEVICE])
     assert r.exit_code == 0, r.output
     ch = read_exr(tmp_path / "out" / "maps" / "cam01" / "000000.exr")
     assert set(ch) == {"theta", "variance", "confidence"}
@@ -77,7 +78,7 @@ def test_image_formats_are_accepted(capture_copy, tmp_path):
     assert cap2.image(0, 0).ndim == 2 and cap2.image(1, 0).dtype == np.uint16
     assert cap2.image(2, 0).dtype == np.float32
     cfg = hairocl.Config().with_overrides(["orientation.angles=16"])
-    write_maps(cap2, tmp_path / "out", cfg, "portable", progress=False)
+    write_maps(cap2, tmp_path / "out", cfg, DEVICE, progress=False)
     from hairocl.io import read_exr
     for cam in ("cam00", "cam01", "cam02"):
         ch = read_exr(tmp_path / "out" / "maps" / cam / "000001.exr")

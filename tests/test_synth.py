@@ -108,7 +108,6 @@ def test_given_head_mesh(tmp_path):
     cap = hairocl.load_capture(out)
     gt = cap.groundtruth()
     pos = gt["positions"]
-    pts = pos[np.isfinite(pos[..., 0])]
     roots = pos[:, 0, 0]
     # roots lie on the given surface; every other point is outside it
     sdf = hairocl.synth.MeshHead(mesh).implicit(roots) - 1.0  # grid: 1.5 mm spacing

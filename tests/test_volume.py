@@ -15,6 +15,7 @@ from hairocl.roots import roots, saff_kuijlaars
 from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
 from hairocl.volume import Carver, Grid, carve, silhouette_distance
 from reference_carve import carve_reference
+from devices import DEVICE
 
 ROUNDOFF_PX = 1e-3      # float32 projection of ~1 m points to ~500 px: errors near 1e-4 px
 HULL_HOLDS = 0.99       # issue 4
@@ -152,7 +153,7 @@ def test_observed_root_directions(small_volume, small_capture_dir):
     cap, vol = small_volume
     labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)]
                        for j in range(cap.n_cameras)])
-    r = roots(cap, vol, labels, device="portable")
+    r = roots(cap, vol, labels, device=DEVICE)
     assert r.observed.mean() > 0.3
     assert np.allclose(np.linalg.norm(r.directions, axis=1), 1.0, atol=1e-5)
     # observed starts never point into the scalp
