@@ -60,12 +60,19 @@ def hair_bytes(points: np.ndarray, point_count: np.ndarray, colours: np.ndarray 
     return b"".join(parts)
 
 
+def display_colours(root_index: np.ndarray, colours: np.ndarray | None) -> np.ndarray:
+    """The colour every file gives each hair: as the cameras saw it when known, else the
+    identity colour of its root (the previews')."""
+    return hair_colours(root_index) if colours is None else np.asarray(colours, np.float32)
+
+
 def write_hair(folder: str | Path, positions: np.ndarray, point_count: np.ndarray,
                root_index: np.ndarray, frames: Sequence[int], frame_numbers: Sequence[int],
-               thickness: float = DEFAULT_WIDTH) -> list[Path]:
+               thickness: float = DEFAULT_WIDTH, colours: np.ndarray | None = None
+               ) -> list[Path]:
     """hair/<frame:06d>.hair for each chosen frame (file named by the capture's frame number)."""
     folder = Path(folder)
-    col = hair_colours(root_index)
+    col = display_colours(root_index, colours)
     out = []
     for k in frames:
         data = hair_bytes(_hair_points(positions, point_count, k), point_count, col, thickness)
@@ -98,10 +105,12 @@ def ply_bytes(points: np.ndarray, point_count: np.ndarray, colours: np.ndarray |
 
 
 def write_ply(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
-              root_index: np.ndarray, frame: int = 0) -> Path:
-    """strands.ply: one frame's hairs as polylines, coloured per hair."""
+              root_index: np.ndarray, frame: int = 0, colours: np.ndarray | None = None
+              ) -> Path:
+    """strands.ply: one frame's hairs as polylines, coloured per hair (the USD's
+    displayColor x 255)."""
     data = ply_bytes(_hair_points(positions, point_count, frame), point_count,
-                     hair_colours(root_index))
+                     display_colours(root_index, colours))
     return atomic_write_bytes(path, data)
 
 
@@ -124,12 +133,15 @@ def _up_rotation(up: np.ndarray) -> tuple[str, np.ndarray | None]:
 def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
               root_index: np.ndarray, noise: np.ndarray, frames: Sequence[int],
               frame_numbers: Sequence[int], fps: float = 30.0, up: Iterable[float] = (0, 0, 1),
-              width: float = DEFAULT_WIDTH, scalp=None) -> Path:
+              width: float = DEFAULT_WIDTH, scalp=None, colours: np.ndarray | None = None
+              ) -> Path:
     """strands.usdc: /Hair (default prim, Xform) / Strands, one linear BasisCurves.
 
     curveVertexCounts and widths (diameters) are fixed; points are time-sampled at each
     frame's number, with the stage's start and end time codes and frames per second.
-    Per-hair primvars: displayColor (the previews' colours), hairocl:rootIndex, hairocl:noise.
+    Per-hair primvars: displayColor (``colours``, linear RGB as the cameras saw each hair;
+    without them the identity colour), hairocl:identityColor (the previews' colour of each
+    root), hairocl:rootIndex, hairocl:noise.
     With a scalp mesh (the capture's), /Hair/Scalp holds it, so that a DCC's hair tools
     have a surface to attach the curves to.
     """
@@ -186,7 +198,10 @@ def write_usd(path: str | Path, positions: np.ndarray, point_count: np.ndarray,
         api = UsdGeom.PrimvarsAPI(curves)
         col = api.CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
                                 UsdGeom.Tokens.uniform)
-        col.Set(Vt.Vec3fArray.FromNumpy(hair_colours(root_index)))
+        col.Set(Vt.Vec3fArray.FromNumpy(display_colours(root_index, colours)))
+        api.CreatePrimvar("hairocl:identityColor", Sdf.ValueTypeNames.Color3fArray,
+                          UsdGeom.Tokens.uniform).Set(
+                              Vt.Vec3fArray.FromNumpy(hair_colours(root_index)))
         api.CreatePrimvar("hairocl:rootIndex", Sdf.ValueTypeNames.IntArray,
                           UsdGeom.Tokens.uniform).Set(Vt.IntArray.FromNumpy(np.asarray(root_index, np.int32)))
         api.CreatePrimvar("hairocl:noise", Sdf.ValueTypeNames.FloatArray,

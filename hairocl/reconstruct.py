@@ -229,7 +229,7 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
         strands = conclude(capture, config, positions, count, r, rt.name, t,
                            [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes,
-                           stop)
+                           stop, labels)
         if folder is not None:
             t0 = time.perf_counter()
             write_result(strands, capture, folder.out, config, progress)
@@ -256,10 +256,14 @@ def growth_summary(count: np.ndarray, stop: np.ndarray, kept: np.ndarray, ls: fl
 
 def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.ndarray,
              r: Roots, device_name: str, t: dict, warns: list, st, hashes: dict,
-             stop: np.ndarray | None = None) -> Strands:
-    """Noise measure and removal, capture metadata and the report."""
+             stop: np.ndarray | None = None, labels: np.ndarray | None = None) -> Strands:
+    """Noise measure and removal, each hair's colour from the views (labels: the
+    segmentation, so that only hair pixels count), capture metadata and the report."""
+    from .colour import view_colours
     t0 = time.perf_counter()
     strands = finish(positions, count, config)
+    strands.root_colours = view_colours(capture, positions, count, labels)
+    strands.colours = strands.root_colours[strands.root_index]
     if stop is not None:
         strands.report.update(growth_summary(count, stop, strands.root_index,
                                              config.growth.segment_length))

@@ -42,6 +42,8 @@ class Strands:
     frame_numbers: np.ndarray | None = None
     fps: float = 30.0
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    colours: np.ndarray | None = None        # [hairs, 3] linear RGB as the cameras see them
+    root_colours: np.ndarray | None = None   # [roots, 3] the same for every grown hair
 
     def __len__(self) -> int:
         return len(self.point_count)
@@ -62,13 +64,15 @@ class Strands:
         P = int(self.point_count[idx].max()) if len(idx) else 1
         return Strands(self.positions[idx, :, :P], self.point_count[idx], self.noise[idx],
                        self.root_index[idx], dict(self.report), self.frame_numbers, self.fps,
-                       self.up)
+                       self.up, None if self.colours is None else self.colours[idx],
+                       self.root_colours)
 
     def take_frames(self, frames: list[int]) -> "Strands":
         """The same hairs over some frames only."""
         f = np.asarray(frames)
         return Strands(self.positions[:, f], self.point_count, self.noise, self.root_index,
-                       dict(self.report), self.frames_numbered()[f], self.fps, self.up)
+                       dict(self.report), self.frames_numbered()[f], self.fps, self.up,
+                       self.colours, self.root_colours)
 
     def save(self, out: str | Path, formats: tuple = FORMATS, frames: list[int] | None = None,
              report: bool = True, scalp=None) -> Path:
@@ -80,21 +84,25 @@ class Strands:
         frames = list(range(self.n_frames)) if frames is None else list(frames)
         nums = self.frames_numbered()
         if "data" in formats:
+            extra = {k: np.asarray(v, np.float32) for k, v in
+                     (("colours", self.colours), ("root_colours", self.root_colours))
+                     if v is not None}
             save_npz(out / "strands.npz", positions=self.positions.astype(np.float32),
                      point_count=self.point_count.astype(np.int32),
                      noise=self.noise.astype(np.float32),
                      root_index=self.root_index.astype(np.int32),
                      frame_numbers=nums.astype(np.int32), fps=np.float64(self.fps),
-                     up=np.asarray(self.up, np.float64))
+                     up=np.asarray(self.up, np.float64), **extra)
         if "usd" in formats:
             write_usd(out / "strands.usdc", self.positions, self.point_count, self.root_index,
-                      self.noise, frames, nums, self.fps, self.up, scalp=scalp)
+                      self.noise, frames, nums, self.fps, self.up, scalp=scalp,
+                      colours=self.colours)
         if "hair" in formats:
             write_hair(out / "hair", self.positions, self.point_count, self.root_index, frames,
-                       nums)
+                       nums, colours=self.colours)
         if "ply" in formats:
             write_ply(out / "strands.ply", self.positions, self.point_count, self.root_index,
-                      frames[0] if frames else 0)
+                      frames[0] if frames else 0, colours=self.colours)
         if report:
             atomic_write_text(out / "report.json",
                               json.dumps(self.report, indent=1, default=_json_default) + "\n")
@@ -124,6 +132,9 @@ def load_strands(out: str | Path) -> Strands:
                 s.frame_numbers = z["frame_numbers"]
                 s.fps = float(z["fps"])
                 s.up = z["up"]
+            for k in ("colours", "root_colours"):
+                if k in z.files:
+                    setattr(s, k, z[k])
     except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path}: not a hairocl strands file ({exc})") from None
     rp = out / "report.json"
@@ -149,7 +160,7 @@ def load_all_strands(out: str | Path) -> Strands:
     ok = count >= 2
     s = Strands(positions.astype(np.float32), count.astype(np.int32), noise,
                 np.arange(len(count), dtype=np.int32), dict(kept.report), kept.frame_numbers,
-                kept.fps, kept.up)
+                kept.fps, kept.up, kept.root_colours, kept.root_colours)
     s = s.select(ok)
     s.report.pop("outputs_hash", None)
     return s

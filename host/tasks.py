@@ -158,8 +158,10 @@ def merge(job: Job, ranges: list[tuple[int, int]], devices: list[str]) -> dict:
     st.reused = ["maps", "volume", "roots", "growth"]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        maps = folder.load("maps", hashes["maps"])
         s = conclude(capture, config, positions, count, r, ", ".join(sorted(set(devices))),
-                     {"merge": time.perf_counter() - t0}, [], st, hashes, stop)
+                     {"merge": time.perf_counter() - t0}, [], st, hashes, stop,
+                     None if maps is None else maps["labels"])
         s.report["spread"] = {"ranges": ranges, "devices": devices}
         write_result(s, capture, job.out, config)
     for w in caught:

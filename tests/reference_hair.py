@@ -47,8 +47,14 @@ def read_hair(path) -> dict:
     return out
 
 
-def read_ply_polylines(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices [N, 3] and edges [M, 2] of a binary little-endian PLY (x y z [rgb]; edges)."""
+def read_ply_colours(path) -> np.ndarray | None:
+    """The vertices' red, green, blue [N, 3] uint8 of a PLY read_ply_polylines reads."""
+    return read_ply_polylines(path, colours=True)[2]
+
+
+def read_ply_polylines(path, colours: bool = False):
+    """Vertices [N, 3] and edges [M, 2] of a binary little-endian PLY (x y z [rgb]; edges);
+    with colours, also the vertices' rgb [N, 3] (None without)."""
     raw = open(path, "rb").read()
     end = raw.index(b"end_header\n") + len(b"end_header\n")
     lines = raw[:end].decode().splitlines()
@@ -69,5 +75,9 @@ def read_ply_polylines(path) -> tuple[np.ndarray, np.ndarray]:
     assert off == len(raw)
     v = arrays["vertex"]
     e = arrays["edge"]
-    return (np.stack([v["x"], v["y"], v["z"]], axis=1),
-            np.stack([e["vertex1"], e["vertex2"]], axis=1))
+    out = (np.stack([v["x"], v["y"], v["z"]], axis=1),
+           np.stack([e["vertex1"], e["vertex2"]], axis=1))
+    if not colours:
+        return out
+    rgb = np.stack([v["red"], v["green"], v["blue"]], axis=1) if "red" in v.dtype.names else None
+    return out + (rgb,)

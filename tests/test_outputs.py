@@ -82,8 +82,15 @@ def test_usd_holds_every_frame(result):
         got = np.array(attr.Get(Usd.TimeCode(f)))
         want = np.concatenate([pos[h, k, :cnt[h]] for h in range(len(cnt))])
         assert np.array_equal(got, want)
-    col = np.array(UsdGeom.PrimvarsAPI(curves).GetPrimvar("displayColor").Get())
+    pv = UsdGeom.PrimvarsAPI(curves)
+    col = np.array(pv.GetPrimvar("displayColor").Get())
     assert col.shape == (len(cnt), 3)
+    # displayColor: each hair as the cameras saw it (issue 15); the previews' identity
+    # colour is a primvar of its own
+    with np.load(out / "strands.npz") as z:
+        assert np.allclose(col, z["colours"])
+    assert np.allclose(np.array(pv.GetPrimvar("hairocl:identityColor").Get()),
+                       hair_colours(s.root_index))
     scalp = UsdGeom.Mesh(stage.GetPrimAtPath("/Hair/Scalp"))       # a surface for hair tools
     assert len(scalp.GetPointsAttr().Get()) == len(cap.scalp.vertices)
     assert len(scalp.GetFaceVertexCountsAttr().Get()) == len(cap.scalp.faces)
@@ -108,12 +115,15 @@ def test_hair_files_read_back(result):
         assert np.array_equal(h["points"], want)
         per_hair = np.split(h["colour"], np.cumsum(s.point_count)[:-1])
         assert all(np.all(c == c[0]) for c in per_hair)
-        assert np.allclose(np.array([c[0] for c in per_hair]), hair_colours(s.root_index))
+        assert np.allclose(np.array([c[0] for c in per_hair]), s.colours)
 
 
 def test_ply_is_frame_zero_polylines(result):
     _, s, out = result
-    v, e = read_ply_polylines(out / "strands.ply")
+    v, e, rgb = read_ply_polylines(out / "strands.ply", colours=True)
+    # the same colours as the USD's displayColor (x 255, one per hair)
+    assert np.array_equal(rgb, np.repeat(np.round(s.colours * 255).astype(np.uint8),
+                                         s.point_count, axis=0))
     assert np.array_equal(v, np.concatenate([_valid(s, i)[0] for i in range(len(s))]))
     assert len(e) == int((s.point_count - 1).sum()) and np.all(e[:, 1] == e[:, 0] + 1)
     starts = np.cumsum(s.point_count)[:-1]
@@ -371,3 +381,27 @@ def test_failed_force_keeps_the_old_results(result, tmp_path, monkeypatch):
     for p in (mine / "stages").glob("*.npz"):
         with np.load(p) as z:
             assert str(z["_stamp"]).split(":")[0] in mine_stamps, p.name
+
+
+def test_hair_colours_are_what_the_cameras_see(capture_copy):
+    """A capture whose every image is one sRGB colour: every hair's displayColor is that
+    colour, decoded to linear; a hair no camera sees takes the median of the others."""
+    import cv2
+    from hairocl.colour import srgb_to_linear, view_colours
+    for png in (capture_copy / "images").rglob("*.png"):
+        img = cv2.imread(str(png))
+        cv2.imwrite(str(png), np.full_like(img, (50, 100, 200)))      # BGR on disk
+    cap = hairocl.load_capture(capture_copy)
+    gt = cap.groundtruth()
+    pos = gt["positions"][:40].astype(np.float32)
+    count = np.isfinite(pos[:, 0, :, 0]).sum(axis=1)
+    far = pos.copy()
+    far[-1] += 100.0                                   # out of every view
+    got = view_colours(cap, far, count)
+    want = srgb_to_linear(np.array([200, 100, 50]) / 255.0)
+    assert np.allclose(got, want, atol=1e-6)
+    # with labels, only hair pixels count: no hair label anywhere leaves the grey default
+    labels = np.zeros((cap.n_cameras, cap.n_frames, cap.cameras[0].height,
+                       cap.cameras[0].width), np.uint8)
+    from hairocl.colour import GREY
+    assert np.allclose(view_colours(cap, pos, count, labels), GREY)
