@@ -169,7 +169,7 @@ def bench_volume(size: str, device) -> list[dict]:
     import hairocl
     from hairocl.config import Config
     from scipy.ndimage import distance_transform_edt
-    from hairocl.volume import (Carver, _surface, auto_depth_scale, box_grid, carve,
+    from hairocl.volume import (Carver, surface, auto_depth_scale, box_grid, carve,
                                 depth_map, hull_mesh, silhouette_distance)
     cfg = Config().volume
     recs = []
@@ -196,7 +196,7 @@ def bench_volume(size: str, device) -> list[dict]:
                      "device": dev, "params": params | {"spread_s": spread}})
         vol = carve(cap, labels, Config(), device)
         occ = vol.occupancy[0]
-        surf = _surface(occ)
+        surf = surface(occ)
         t_edt, _ = timed(lambda: distance_transform_edt(~surf, sampling=vol.voxel_size,
                                                         return_indices=True), repeats=2)
         t_plain, _ = timed(lambda: distance_transform_edt(~surf, sampling=vol.voxel_size),
@@ -225,9 +225,8 @@ def bench_growth(size: str, device) -> list[dict]:
     """Segment steps (hair x frame x segment) per second: the LM kernel against SciPy's
     least_squares(method='lm', default tolerances) on the same residuals
     (tests/reference_growth.py), on random problems with smooth random fields."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from reference_growth import energy, solve_reference
-    from test_growth_step import _fields, _problem
+    from tests.reference_growth import energy, random_fields as _fields, \
+        random_problem as _problem, solve_reference
     from hairocl.config import GrowthConfig
     from hairocl.growth import SegmentStep, initial_directions
     rng = np.random.default_rng(0)
@@ -303,16 +302,13 @@ def bench_scale(size: str, device, work: Path) -> list[dict]:
     repeated with sub-millimetre jitter to each count, each count grown in a fresh process."""
     import subprocess
     import hairocl
-    from hairocl.reconstruct import prepare, _Stages
-    from hairocl.resume import ResultFolder, stage_hashes
+    from hairocl.pipeline import Pipeline
     cap = hairocl.load_capture(preset_capture("small", work, frames=30))
     cfg = hairocl.Config().with_overrides(["growth.max_length=0.008"])   # 10 segments
     out = work / "scale-stages"
-    folder = ResultFolder(out, cap, force=True)
-    st = _Stages(folder, stage_hashes(cap, cfg), lambda m: None)
-    prepare(cap, cfg, hairocl.get_runtime(device), st, {}, progress=True)
-    folder.commit()
-    folder.release()          # the workers below open the same stages
+    with Pipeline(cap, cfg, device, out, force=True, progress=True) as pl:
+        pl.prepare()
+        pl.folder.commit()          # the workers below open the same stages
     counts = [1000, 3000, 10000, 30000, 100000] if size == "paper" else [1000, 3000, 10000]
     recs = []
     for n in counts:

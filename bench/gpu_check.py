@@ -30,15 +30,15 @@ def _angle_deg(a, b):
 def check(gpu, cpu, work: Path) -> dict:
     """Maps, volume and strands of the small preset on both devices."""
     import hairocl
-    from hairocl.reconstruct import _Stages, prepare
+    from hairocl.pipeline import Pipeline
     cap = hairocl.load_capture(hairocl.synth.make_capture(work / "small", "small", progress=False))
     cfg = hairocl.Config()
     res = {}
     arrays = {}
     for name, dev in (("gpu", gpu), ("pocl", cpu)):
         rt = hairocl.get_runtime(str(dev.index))
-        t = {}
-        arrays[name] = prepare(cap, cfg, rt, _Stages(None, {}, print), t)
+        p = Pipeline(cap, cfg, rt).prepare()
+        arrays[name] = (p.labels, p.theta, p.confidence, p.volume, p.roots)
         t0 = time.perf_counter()
         s = hairocl.reconstruct(cap, cfg, rt, progress=False)
         res[f"{name}_seconds"] = time.perf_counter() - t0
@@ -71,7 +71,7 @@ def check(gpu, cpu, work: Path) -> dict:
 def timings(gpu, work: Path) -> dict:
     """Paper scale end to end, then 100,000 hairs x 30 frames of growth, on the GPU."""
     import hairocl
-    from hairocl.reconstruct import _Stages, prepare
+    from hairocl.pipeline import Pipeline
     from hairocl.strands import grow
     rt = hairocl.get_runtime(str(gpu.index))
     t0 = time.perf_counter()
@@ -83,7 +83,8 @@ def timings(gpu, work: Path) -> dict:
     res["paper_end_to_end_seconds"] = time.perf_counter() - t0
     res["paper_stage_seconds"] = s.report["seconds"]
     res["paper_hairs"] = len(s)
-    _, theta, conf, volume, r = prepare(cap, cfg, rt, _Stages(None, {}, print), {})
+    p = Pipeline(cap, cfg, rt).prepare()
+    theta, conf, volume, r = p.theta, p.confidence, p.volume, p.roots
     rng = np.random.default_rng(0)
     big = r.take(np.arange(100_000) % len(r))
     big.positions = big.positions + rng.normal(scale=2e-4, size=big.positions.shape)

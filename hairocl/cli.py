@@ -21,7 +21,30 @@ def _fail(msg: str) -> None:
     sys.exit(2)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+PLUGIN_GROUP = "hairocl.commands"   # entry points that add subcommands (the batch host's)
+
+
+class _Commands(click.Group):
+    """hairocl's own subcommands, and those other packages register under PLUGIN_GROUP
+    (``hairocl batch`` comes from hairocl.host this way: the library never imports the
+    host), loaded only when named."""
+
+    @staticmethod
+    def _plugins() -> dict:
+        from importlib.metadata import entry_points
+        return {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)}
+
+    def list_commands(self, ctx) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(self._plugins()))
+
+    def get_command(self, ctx, name):
+        cmd = super().get_command(ctx, name)
+        if cmd is None and name in self._plugins():
+            cmd = self._plugins()[name].load()
+        return cmd
+
+
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="hairocl")
 def main() -> None:
     """hairocl: animated 3D hair strands from synchronized multi-view video (OpenCL)."""
@@ -296,32 +319,6 @@ def evaluate(out: Path, capture: Path, json_path, frame_list) -> None:
             atomic_write_text(Path(json_path), json.dumps(res, indent=1) + "\n")
         except OSError as exc:
             _fail(f"--json {json_path}: cannot write it ({exc.strerror or exc})")
-
-
-@main.command()
-@click.argument("manifest", type=click.Path(path_type=Path))
-@click.option("--ray", "ray_address", help="Run on a Ray cluster: 'auto' or its address.")
-@click.option("--device", help="Device(s) of the local workers, comma-separated "
-                               "(default: every GPU, else the default device).")
-@click.option("--workers", type=int, help="Local workers (Ray: actors); devices repeat to fill.")
-@click.option("--retries", type=int, help="Attempts after a failure (default: the manifest's, 2).")
-def batch(manifest: Path, ray_address, device, workers, retries) -> None:
-    """Reconstruct every capture of MANIFEST.toml, one worker per device; finished ones are
-    skipped, failed ones retried; exits non-zero if any capture failed."""
-    from hairocl.host import ManifestError, default_devices, load_manifest, run_batch, \
-        summary_table
-    try:
-        m = load_manifest(manifest)
-    except ManifestError as exc:
-        _fail(str(exc))
-    if ray_address:
-        devs = [device] * workers if workers else None
-        outcomes = run_batch(m, "ray", devs, ray_address, retries)
-    else:
-        outcomes = run_batch(m, "local", default_devices(device, workers), None, retries)
-    click.echo(summary_table(outcomes))
-    if any(o.status == "failed" for o in outcomes):
-        sys.exit(1)
 
 
 if __name__ == "__main__":  # pragma: no cover

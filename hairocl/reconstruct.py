@@ -18,8 +18,6 @@ import numpy as np
 
 from .capture import Capture
 from .config import Config
-from .device import get_runtime
-from .memory import check_fits
 from .orientation import OrientationBank
 from .roots import Roots
 from .roots import roots as find_roots
@@ -56,30 +54,6 @@ def peak_memory_bytes() -> int:
     return int(rss if sys.platform == "darwin" else rss * 1024)
 
 
-class _Stages:
-    """Load-or-compute for each stage, through a ResultFolder when there is one."""
-
-    def __init__(self, folder, hashes: dict, log):
-        self.folder, self.hashes, self.log = folder, hashes, log
-        self.stale = False          # once a stage is recomputed, every later one is too
-        self.reused: list[str] = []
-
-    def get(self, stage: str):
-        if self.folder is None or self.stale:
-            return None
-        a = self.folder.load(stage, self.hashes[stage])
-        if a is None:
-            self.stale = True
-        else:
-            self.reused.append(stage)
-            self.log(f"{stage}: reusing {self.folder.path(stage)}")
-        return a
-
-    def put(self, stage: str, arrays: dict, keep: bool) -> None:
-        if self.folder is not None and keep:
-            self.folder.save(stage, self.hashes[stage], arrays)
-
-
 SIGNAL_MIN_SHARE = 0.01   # of hair pixels with any orientation confidence, below: no signal
 STUB_WARN_SHARE = 0.5     # of kept hairs under 1 cm, above: warn that the result is stubs
 
@@ -97,7 +71,7 @@ def check_signal(capture: Capture, labels: np.ndarray, conf: np.ndarray) -> None
                                          f"images blank or flat under their hair masks?)")
 
 
-def prepare(capture: Capture, config: Config, rt, st: "_Stages", t: dict,
+def prepare(capture: Capture, config: Config, rt, st, t: dict,
             progress: bool = False) -> tuple:
     """Maps, volume and roots (each loaded when its stamp matches): what growth reads."""
     keep = config.run.keep_stages
@@ -195,49 +169,20 @@ def reconstruct(capture: Capture, config: Config | None = None, device=None,
 
     out: also write the result folder there, reusing the stages a previous run on the same
     capture finished (and growth's checkpoint); force: replace another capture's results.
+    The steps are hairocl.pipeline.Pipeline's, run in order.
     """
-    from .resume import PARTIAL, ResultFolder, stage_hashes
-    config = (config or Config()).validate()
-    check_against_capture(config, capture)
-    check_fits(capture, config)
-    rt = get_runtime(device)
-    folder = ResultFolder(out, capture, force) if out is not None else None
-    try:
-        hashes = stage_hashes(capture, config) if folder is not None else {}
-        log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
-        st = _Stages(folder, hashes, log)
-        t: dict[str, float] = {}
+    from .pipeline import Pipeline
+    with Pipeline(capture, config, device, out, force, progress) as pl:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            labels, theta, conf, volume, r = prepare(capture, config, rt, st, t, progress)
-            t0 = time.perf_counter()
-            a = st.get("growth")
-            if a is None:
-                flow = flow_stage(capture, config, folder, hashes, t, progress, log)
-                t0 = time.perf_counter()
-                positions, count, stop = grow_stage(volume, r, theta, conf, config, rt, folder,
-                                                    hashes.get("growth", ""), progress, log,
-                                                    PARTIAL, labels, flow)
-                st.put("growth", {"positions": positions, "count": count, "stop": stop},
-                       config.run.keep_stages)
-                if folder is not None:
-                    folder.drop(PARTIAL)
-            else:
-                positions, count, stop = a["positions"], a["count"], a["stop"]
-            t["growth"] = time.perf_counter() - t0
+            p = pl.prepare()
+            g = pl.grow(p)
         for w in caught:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-        strands = conclude(capture, config, positions, count, r, rt.name, t,
-                           [f"{w.category.__name__}: {w.message}" for w in caught], st, hashes,
-                           stop, labels)
-        if folder is not None:
-            t0 = time.perf_counter()
-            write_result(strands, capture, folder.out, config, progress)
-            folder.commit()
-            t["outputs"] = time.perf_counter() - t0
-    finally:
-        if folder is not None:
-            folder.release()
+        strands = pl.finish(g, p.roots, p.labels,
+                            [f"{w.category.__name__}: {w.message}" for w in caught])
+        if pl.folder is not None:
+            pl.write(strands)
     return strands
 
 

@@ -120,7 +120,7 @@ class Carver:
         return out
 
 
-def _surface(occ: np.ndarray) -> np.ndarray:
+def surface(occ: np.ndarray) -> np.ndarray:
     """Occupied voxels with an empty 6-neighbour (or on the grid's edge)."""
     p = np.pad(occ, 1)
     inner = p[1:-1, 1:-1, 1:-1]
@@ -281,7 +281,7 @@ def frame_fields(occ: np.ndarray, grid: Grid, cams: list[Camera], cfg: VolumeCon
     """ld, visibility bits per voxel and depth maps of one frame's occupancy."""
     from scipy.ndimage import distance_transform_edt
     vs = grid.voxel_size
-    surf = _surface(occ)
+    surf = surface(occ)
     ind = np.empty((3,) + occ.shape, np.int32)
     d = distance_transform_edt(~surf, sampling=vs, return_indices=True, indices=ind)
     ld = np.where(occ, d + 0.5 * vs, -(d - 0.5 * vs)).astype(np.float32)

@@ -81,3 +81,37 @@ def solve_reference(init, P, prev, o, has_o, grown, segment, volume, cfg, tol=1e
     sol = least_squares(f, np.zeros(2 * len(d0)), method="lm", xtol=tol, ftol=tol,
                         gtol=tol, max_nfev=4000)
     return dirs(sol.x)
+
+
+# random problems the kernel tests and the growth benchmark share
+
+def random_fields(rng, F, shape=(24, 24, 24), voxel=1.5e-3):
+    """Smooth random ld (per frame) and lh on a grid around the origin, a few mm in range."""
+    from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
+    from hairocl.volume import Grid, Volume
+    origin = -voxel * np.array(shape) / 2
+    grid = Grid(origin, voxel, shape)
+    c = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), -1) * voxel
+    ld = np.empty((F,) + shape, np.float16)
+    for k in range(F):
+        w = rng.normal(size=3) * 60
+        ld[k] = 0.004 + 0.004 * np.sin(c @ w + rng.uniform(0, 6))
+    lh = (0.003 + 0.003 * np.cos(c @ (rng.normal(size=3) * 50))).astype(np.float32)
+    cams = build_rig(SynthSpec(cameras=2), EllipsoidHead())
+    return Volume(grid, np.ones((F,) + shape, bool), ld, lh, np.zeros((F,) + shape, np.uint8),
+                  [], 1, cams)
+
+
+def random_problem(rng, H, F):
+    """A random segment problem of H hairs over F frames: tips, previous directions, observed
+    orientations (a fifth empty), length grown so far and segment index."""
+    P = rng.normal(0, 0.002, (H, F, 3))
+    base = rng.normal(size=(H, 1, 3))
+    prev = base + rng.normal(0, 0.15, (H, F, 3))
+    prev /= np.linalg.norm(prev, axis=-1, keepdims=True)
+    o = prev + rng.normal(0, 0.4, (H, F, 3))
+    o /= np.linalg.norm(o, axis=-1, keepdims=True)
+    has_o = rng.random((H, F)) < 0.8
+    grown = rng.uniform(0, 0.1, H)
+    segment = rng.integers(1, 40, H)
+    return P, prev, o, has_o, grown, segment

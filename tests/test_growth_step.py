@@ -7,27 +7,11 @@ import pytest
 
 from hairocl.config import GrowthConfig
 from hairocl.growth import SegmentStep, initial_directions
-from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
-from hairocl.volume import Grid, Volume
-from reference_growth import energy, solve_reference
+from reference_growth import energy, random_fields as _fields, random_problem as _problem, \
+    solve_reference
 
 ENERGY_RTOL, ENERGY_ATOL = 1e-3, 1e-6   # issue 5: E_kernel <= E_ref (1 + 1e-3) + 1e-6
 JAC_RTOL = 2e-2                          # float32 central differences, h = 1e-3 rad
-
-
-def _fields(rng, F, shape=(24, 24, 24), voxel=1.5e-3):
-    """Smooth random ld (per frame) and lh on a grid around the origin, a few mm in range."""
-    origin = -voxel * np.array(shape) / 2
-    grid = Grid(origin, voxel, shape)
-    c = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), -1) * voxel
-    ld = np.empty((F,) + shape, np.float16)
-    for k in range(F):
-        w = rng.normal(size=3) * 60
-        ld[k] = 0.004 + 0.004 * np.sin(c @ w + rng.uniform(0, 6))
-    lh = (0.003 + 0.003 * np.cos(c @ (rng.normal(size=3) * 50))).astype(np.float32)
-    cams = build_rig(SynthSpec(cameras=2), EllipsoidHead())
-    return Volume(grid, np.ones((F,) + shape, bool), ld, lh, np.zeros((F,) + shape, np.uint8),
-                  [], 1, cams)
 
 
 def _flow_rows(rng, H, F, ridge=1e-3):
@@ -42,19 +26,6 @@ def _flow_rows(rng, H, F, ridge=1e-3):
     rows[:, 0] = 0
     rows[rng.random((H, F)) < 0.2] = 0
     return rows
-
-
-def _problem(rng, H, F):
-    P = rng.normal(0, 0.002, (H, F, 3))
-    base = rng.normal(size=(H, 1, 3))
-    prev = base + rng.normal(0, 0.15, (H, F, 3))
-    prev /= np.linalg.norm(prev, axis=-1, keepdims=True)
-    o = prev + rng.normal(0, 0.4, (H, F, 3))
-    o /= np.linalg.norm(o, axis=-1, keepdims=True)
-    has_o = rng.random((H, F)) < 0.8
-    grown = rng.uniform(0, 0.1, H)
-    segment = rng.integers(1, 40, H)
-    return P, prev, o, has_o, grown, segment
 
 
 @pytest.mark.parametrize("distance,alpha5", [("chord", 0.0), ("paper", 0.0), ("chord", 0.5)])

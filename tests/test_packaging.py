@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-import hairocl
 from hairocl import device
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,3 +53,24 @@ def test_wheel_in_clean_venv_builds_a_kernel(tmp_path):
     assert out[1].startswith(str(venv)), out
     assert float(out[2]) < 1e-5
     assert (venv / "bin" / "hairocl").exists()
+    # the wheel registers the batch host's subcommand through its entry point
+    r = subprocess.run([str(venv / "bin" / "hairocl"), "batch", "--help"], capture_output=True,
+                       text=True, cwd=tmp_path, env=env)
+    assert r.returncode == 0 and "MANIFEST" in r.stdout, r.stderr
+
+
+def test_the_library_does_not_import_the_batch_host():
+    """hairocl's command line finds `batch` through the hairocl.commands entry point, which
+    the host registers (issue 15): importing hairocl or its CLI loads nothing of host/."""
+    code = ("import sys, hairocl, hairocl.cli, hairocl.reconstruct, hairocl.pipeline; "
+            "print([m for m in sys.modules if m.startswith('hairocl.host') or m == 'host'])")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True, cwd=REPO).stdout.strip()
+    assert out == "[]", out
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    r = CliRunner().invoke(main, ["batch", "--help"])
+    assert r.exit_code == 0 and "MANIFEST" in r.output, r.output
+    r = subprocess.run([sys.executable, "-m", "hairocl.host", "--help"], capture_output=True,
+                       text=True, cwd=REPO)
+    assert r.returncode == 0 and "MANIFEST" in r.stdout, r.stderr
