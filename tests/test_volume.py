@@ -95,12 +95,12 @@ def test_surface_visibility_agrees_with_ray_casts(small_volume):
     """The depth-map rule against exact rays to each surface voxel, with the same slack and
     the same normals (central differences of ld at the voxel): only the depth map differs."""
     cap, vol = small_volume
-    from hairocl.volume import _gradient_at, _surface, hull_mesh
+    from hairocl.volume import _gradient_at, hull_mesh, surface
     eps = Config().volume.visibility_eps_voxels * vol.voxel_size
     agree = total = 0
     for k in (0, 2):
         mesh = hull_mesh(vol.occupancy[k], vol.grid)
-        surf = np.argwhere(_surface(vol.occupancy[k]))
+        surf = np.argwhere(surface(vol.occupancy[k]))
         pick = surf[np.random.default_rng(4 + k).choice(len(surf), 600, replace=False)]
         pts = vol.grid.centres(pick)
         n = -_gradient_at(vol.ld_field[k].astype(np.float32), pick, vol.voxel_size)
