@@ -94,10 +94,10 @@ def make(groom: Groom, look: str, s: dict, work: Path, seed: int = 1) -> Path:
 def true_orientation(cam, positions: np.ndarray) -> np.ndarray:
     """[H, W] image angle in [0, pi) of the front-most true segment at each pixel (NaN
     where no strand falls)."""
-    from hairocl.synth.render import HeadView, _samples
+    from hairocl.synth.render import HeadView, strand_samples
     H, W = cam.height, cam.width
     hv = HeadView(np.full((H, W), np.inf), np.zeros((H, W, 3)))
-    sm = _samples(cam, hv, positions)
+    sm = strand_samples(cam, hv, positions)
     uva = cam.project(sm.a)
     uvb = cam.project(sm.b)
     ang = np.mod(np.arctan2(uvb[:, 1] - uva[:, 1], uvb[:, 0] - uva[:, 0]), np.pi)[sm.seg]

@@ -83,7 +83,7 @@ class _Samples:
     spacing: np.ndarray
 
 
-def _samples(cam: Camera, hv: HeadView, positions: np.ndarray) -> _Samples:
+def strand_samples(cam: Camera, hv: HeadView, positions: np.ndarray) -> _Samples:
     """Project the strands and cut each segment into samples under SAMPLE_SPACING apart."""
     H, W = cam.height, cam.width
     S, P, _ = positions.shape
@@ -146,7 +146,7 @@ class _Splat:
 def coverage(cam: Camera, hv: HeadView, positions: np.ndarray, width_m: float) -> np.ndarray:
     """Strand coverage [H, W] (pixel areas, before compositing) of strands ``width_m``
     wide: a strand's projected area (width x length in pixels), spread bilinearly."""
-    sm = _samples(cam, hv, positions)
+    sm = strand_samples(cam, hv, positions)
     sp = _Splat(sm.u, sm.v, cam.height, cam.width)
     return sp(_width_px(cam, sm.z, width_m) * sm.spacing).reshape(cam.height, cam.width)
 
@@ -169,7 +169,7 @@ def render_view(cam: Camera, hv: HeadView, positions: np.ndarray, colours: np.nd
     """
     if look is not None and look.photographic:
         return _render_photo(cam, hv, positions, colours, look, rng, shadow)
-    sm = _samples(cam, hv, positions)
+    sm = strand_samples(cam, hv, positions)
     col = _shade(sm.tangent, light, sm.view, colours[sm.strand]).astype(np.float32)[sm.seg]
     img, labels = _composite(sm, col, width_px * sm.spacing, hv)
     img += rng.normal(0.0, noise, size=img.shape)
@@ -308,7 +308,7 @@ def _render_photo(cam: Camera, hv: HeadView, positions: np.ndarray, colours: np.
                   ) -> tuple[np.ndarray, np.ndarray]:
     """A photographic look: true-width coverage, hair shading, camera faults."""
     positions, colours, shadow = fibres(positions, colours, shadow, look)
-    sm = _samples(cam, hv, positions)
+    sm = strand_samples(cam, hv, positions)
     light = look.light_dir
     seg_shadow = None if shadow is None else \
         0.5 * (shadow[sm.strand, sm.point] + shadow[sm.strand, sm.point + 1])
