@@ -103,6 +103,7 @@ class Pipeline:
         self.log = (lambda m: print(m, file=sys.stderr)) if progress else (lambda m: None)
         self.cache = StageCache(self.folder, self.hashes, self.log)
         self.seconds: dict[str, float] = {}
+        self._roots: Roots | None = None
 
     # -- steps ---------------------------------------------------------------------------
     def prepare(self) -> Prepared:
@@ -172,10 +173,7 @@ class Pipeline:
         as the growth stage, as one run would have grown it; the range files go."""
         t0 = time.perf_counter()
         f = self._folder("merging")
-        a = f.load("roots", self.hashes["roots"])
-        if a is None:
-            raise RuntimeError(f"{f.path('roots')}: missing or stale; prepare again")
-        R = len(a["positions"])
+        R = len(self.roots())
         parts = []
         for lo, hi in ranges:
             c = f.load(range_stage(lo, hi), self._range_stamp(lo, hi))
@@ -244,11 +242,14 @@ class Pipeline:
         return self.cache.reused
 
     def roots(self) -> Roots:
-        """The prepared roots, from OUT's stages."""
-        a = self._folder("reading the roots").load("roots", self.hashes["roots"])
-        if a is None:
-            raise RuntimeError(f"{self.folder.path('roots')}: missing or stale; prepare again")
-        return Roots(**a)
+        """The prepared roots, from OUT's stages (read once)."""
+        if self._roots is None:
+            a = self._folder("reading the roots").load("roots", self.hashes["roots"])
+            if a is None:
+                raise RuntimeError(f"{self.folder.path('roots')}: missing or stale; "
+                                   f"prepare again")
+            self._roots = Roots(**a)
+        return self._roots
 
     def _range_stamp(self, lo: int, hi: int) -> str:
         return self.hashes["growth"] + f":{lo}-{hi}"

@@ -208,7 +208,6 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     t0 = time.perf_counter()
     strands = finish(positions, count, config)
     strands.root_colours = view_colours(capture, positions, count, labels)
-    strands.colours = strands.root_colours[strands.root_index]
     if stop is not None:
         strands.report.update(growth_summary(count, stop, strands.root_index,
                                              config.growth.segment_length))

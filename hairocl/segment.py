@@ -164,17 +164,23 @@ def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
               ) -> ColourModel | None:
     """The colour and texture model of these images: fitted to the rule's seeds, then
     refitted once to its own labels. None when the rule finds no class to seed."""
-    rng = np.random.default_rng(seed)
-    feats = []
-    labels = []
+    feats, rule = [], []
     for im in images:
         rgb = _denoised(im, cfg.denoise)
         feats.append(features(rgb))
-        labels.append(_seeds(key_image(rgb, cfg), feats[-1][..., 3]))
+        rule.append(key_image(rgb, cfg))
+    return _fit(feats, rule, cfg, seed)
+
+
+def _fit(feats: list[np.ndarray], rule: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
+         ) -> ColourModel | None:
+    """fit_model on images' features and rule labels already computed."""
+    rng = np.random.default_rng(seed)
+    labels = [_seeds(r, f[..., 3]) for f, r in zip(feats, rule)]
     model = None
     for _ in range(REFITS + 1):
         xs, ys = [], []
-        per = max(1, MODEL_SAMPLES // len(images))
+        per = max(1, MODEL_SAMPLES // len(feats))
         for f, lab in zip(feats, labels):
             ok = np.flatnonzero(lab.ravel() != 255)
             pick = rng.choice(ok, size=min(per, len(ok)), replace=False) if len(ok) else ok
@@ -231,18 +237,25 @@ def segment(capture: Capture, config: Config | SegmentConfig | None = None,
     if progress:
         from .progress import bar as progress_bar
         bar = progress_bar(total=C * F, desc="segment", unit="img")
-    model = None
+    model, first = None, {}
+    masks0 = [capture.mask(j, 0) for j in range(C)]
     if cfg.method == "adaptive":   # fitted once, on frame 0's keyed views, for every frame
-        first = [j for j in range(C) if capture.mask(j, 0) is None]
+        for j in range(C):         # their features and rule labels serve frame 0's keying too
+            if masks0[j] is None:
+                rgb = _denoised(capture.image(j, 0), cfg.denoise)
+                first[j] = (features(rgb), key_image(rgb, cfg))
         if first:
-            model = fit_model([capture.image(j, 0) for j in first], cfg)
+            model = _fit([f for f, _ in first.values()], [r for _, r in first.values()], cfg)
     for k in range(F):
         for j in range(C):
-            m = capture.mask(j, k)
+            m = masks0[j] if k == 0 else capture.mask(j, k)
             if m is not None:
                 out[j, k] = m
             elif cfg.method == "hsv":
                 out[j, k] = key_image(capture.image(j, k), cfg)
+            elif k == 0:
+                f, rule = first.pop(j)
+                out[j, k] = rule if model is None else _classify(model, f, cfg.smooth)
             else:
                 out[j, k] = adaptive_key(capture.image(j, k), model, cfg)
         if bar:

@@ -42,8 +42,12 @@ class Strands:
     frame_numbers: np.ndarray | None = None
     fps: float = 30.0
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
-    colours: np.ndarray | None = None        # [hairs, 3] linear RGB as the cameras see them
-    root_colours: np.ndarray | None = None   # [roots, 3] the same for every grown hair
+    root_colours: np.ndarray | None = None   # [roots, 3] linear RGB as the cameras see each
+
+    @property
+    def colours(self) -> np.ndarray | None:
+        """[hairs, 3] each kept hair's colour as the cameras see it (None when unknown)."""
+        return None if self.root_colours is None else self.root_colours[self.root_index]
 
     def __len__(self) -> int:
         return len(self.point_count)
@@ -64,15 +68,14 @@ class Strands:
         P = int(self.point_count[idx].max()) if len(idx) else 1
         return Strands(self.positions[idx, :, :P], self.point_count[idx], self.noise[idx],
                        self.root_index[idx], dict(self.report), self.frame_numbers, self.fps,
-                       self.up, None if self.colours is None else self.colours[idx],
-                       self.root_colours)
+                       self.up, self.root_colours)
 
     def take_frames(self, frames: list[int]) -> "Strands":
         """The same hairs over some frames only."""
         f = np.asarray(frames)
         return Strands(self.positions[:, f], self.point_count, self.noise, self.root_index,
                        dict(self.report), self.frames_numbered()[f], self.fps, self.up,
-                       self.colours, self.root_colours)
+                       self.root_colours)
 
     def save(self, out: str | Path, formats: tuple = FORMATS, frames: list[int] | None = None,
              report: bool = True, scalp=None) -> Path:
@@ -132,9 +135,8 @@ def load_strands(out: str | Path) -> Strands:
                 s.frame_numbers = z["frame_numbers"]
                 s.fps = float(z["fps"])
                 s.up = z["up"]
-            for k in ("colours", "root_colours"):
-                if k in z.files:
-                    setattr(s, k, z[k])
+            if "root_colours" in z.files:
+                s.root_colours = z["root_colours"]
     except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path}: not a hairocl strands file ({exc})") from None
     rp = out / "report.json"
@@ -160,7 +162,7 @@ def load_all_strands(out: str | Path) -> Strands:
     ok = count >= 2
     s = Strands(positions.astype(np.float32), count.astype(np.int32), noise,
                 np.arange(len(count), dtype=np.int32), dict(kept.report), kept.frame_numbers,
-                kept.fps, kept.up, kept.root_colours, kept.root_colours)
+                kept.fps, kept.up, kept.root_colours)
     s = s.select(ok)
     s.report.pop("outputs_hash", None)
     return s

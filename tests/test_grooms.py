@@ -34,19 +34,12 @@ def _same(c, strands, atol=1e-6):
         assert np.allclose(got, want, atol=atol)
 
 
-def test_hair_round_trip(tmp_path):
-    s = _strands(1)
+@pytest.mark.parametrize("suffix, write, seed", [(".hair", hair_bytes, 1), (".ply", ply_bytes, 2)])
+def test_hair_and_ply_round_trip(tmp_path, suffix, write, seed):
+    s = _strands(seed)
     pts, cnt = _flat(s)
-    p = tmp_path / "g.hair"
-    p.write_bytes(hair_bytes(pts.astype(np.float32), cnt, np.full((len(cnt), 3), 0.5)))
-    _same(read_groom(p), s)
-
-
-def test_ply_round_trip(tmp_path):
-    s = _strands(2)
-    pts, cnt = _flat(s)
-    p = tmp_path / "g.ply"
-    p.write_bytes(ply_bytes(pts.astype(np.float32), cnt, np.full((len(cnt), 3), 0.2)))
+    p = tmp_path / f"g{suffix}"
+    p.write_bytes(write(pts.astype(np.float32), cnt, np.full((len(cnt), 3), 0.5)))
     _same(read_groom(p), s)
 
 
