@@ -5,7 +5,9 @@ several looks (``hairocl.synth.looks``), reconstructs each at defaults twice (ma
 withheld, so the keying runs; and with the true masks), and writes one JSON line per
 run: ``hairocl evaluate``'s keys (``f1@3mm,30deg``, ``length_ratio``, ...) plus
 ``capture``, ``groom``, ``look``, ``masks_given``, ``stub_share``,
-``orientation_error_deg``, ``keying_hair_iou`` and ``stop_reasons``. Then a table, the
+``orientation_error_deg``, ``keying_hair_iou`` and ``stop_reasons`` (and, to say which
+stage costs what: ``observed_share``, ``observed_error_deg`` and ``seen_hull_depth_mm``,
+Eq. 1-2 read at true hair points; see ``observer_error``). Then a table, the
 worst capture first. Captures are made once under ``--work`` and reused.
 """
 
@@ -133,6 +135,36 @@ def orientation_error(capture, theta: np.ndarray, conf: np.ndarray, cameras=(0, 
     return float(np.median(e)), float(np.median(e[c >= np.median(c)]))
 
 
+def observer_error(capture, volume, theta: np.ndarray, conf: np.ndarray, config=None,
+                   device=None, samples: int = 12000, seed: int = 0) -> dict:
+    """How well Eq. 1-2 read the hair, on points of the true hair of frame 0 (not the
+    reconstruction's): the share the observer gives an orientation, its median 3D angle
+    to the true tangent, and the median depth |ld| of the seen true hair inside the hull
+    (a one-sided rig's hull is much fatter than the hair; the deeper the hair lies in it,
+    the less E_B and the stop rule hold a hair to it)."""
+    from hairocl.accuracy import seen_by_masks, seen_by_views
+    from hairocl.observe import Observer
+    G = capture.groundtruth()["positions"][:, 0].astype(np.float64)
+    t = np.diff(G, axis=1)
+    n = np.linalg.norm(t, axis=-1)
+    ok = np.isfinite(n) & (n > 0)
+    pts, tan = G[:, :-1][ok], t[ok] / n[ok][:, None]
+    in_masks = seen_by_masks(capture, pts, 0)       # all of the hair: it hides itself
+    seen = seen_by_views(capture, pts, 0, in_masks).sum(axis=1) >= 2
+    pick = np.random.default_rng(seed).choice(len(pts), min(samples, len(pts)), replace=False)
+    P, T = pts[pick], tan[pick]
+    cfg = config.growth if config is not None else None
+    o, used = Observer(volume, theta, conf, cfg, device)(P, np.zeros(len(P), int), T)
+    ok = used > 0
+    err = np.degrees(np.arccos(np.clip(np.abs(np.sum(o * T, axis=1)), 0, 1)))
+    depth = volume.ld(pts[seen], 0) if seen.any() else np.array([np.nan])
+    vis = ok & seen[pick]
+    return {"observed_share": float(ok.mean()),
+            "observed_error_deg": float(np.median(err[ok])) if ok.any() else float("nan"),
+            "observed_error_seen_deg": float(np.median(err[vis])) if vis.any() else float("nan"),
+            "seen_hull_depth_mm": float(np.median(depth) * 1e3)}
+
+
 def hair_iou(labels: np.ndarray, given) -> float:
     """Hair IoU of keyed labels [C, F, H, W] against the true masks, over every image."""
     inter = union = 0
@@ -168,11 +200,15 @@ def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
     with np.load(out / "stages" / "maps.npz") as z:
         labels, theta, conf = z["labels"], z["theta"], z["confidence"]
     med, med_conf = orientation_error(truth, theta, conf)
+    from hairocl.volume import Volume
+    with np.load(out / "stages" / "volume.npz") as z:
+        volume = Volume.from_arrays(dict(z), truth.cameras)
+    observer = observer_error(truth, volume, theta, conf, cfg, device)
     rep = strands.report
     rec = {"capture": path.name, "groom": groom, "look": look, "masks_given": masks_given,
            **{k: v for k, v in res.items() if not k.startswith(("drift", "motion", "jitter"))},
            "stub_share": rep.get("stub_share"), "orientation_error_deg": med,
-           "orientation_error_confident_deg": med_conf,
+           "orientation_error_confident_deg": med_conf, **observer,
            "keying_hair_iou": 1.0 if masks_given else hair_iou(labels, truth),
            "stop_reasons": rep.get("stop_reasons"), "roots": rep.get("roots"),
            "seconds": seconds, "overrides": list(overrides)}
