@@ -169,8 +169,11 @@ class RootsConfig:
                     "coverage, not per-hair accuracy: 5,000 -> 10,000 raised recall 0.52 -> "
                     "0.61 at alpha4 = 3 (docs/DECISIONS.md)", lo=1, hi=10_000_000)
     scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up", lo=0.0, hi=180.0)
-    face_exclusion: float = _p(60.0, "deg", "no roots within this angle of the face direction, "
-                                            "below the brow", lo=0.0, hi=180.0)
+    face_exclusion: float = _p(40.0, "deg", "no roots within this angle of the face direction, "
+                                            "below the brow (ALGORITHM.md's 60° left out the "
+                                            "temples, where hair that falls beside the face "
+                                            "grows: 40 over the quick set, docs/DECISIONS.md)",
+                               lo=0.0, hi=180.0)
     initial: str = _p("observed", "-", "d0 from the observed orientation at the root where there "
                                        "is one ('observed', ALGORITHM.md) or the paper's "
                                        "heuristic alone ('heuristic')", choices=("observed", "heuristic"))
