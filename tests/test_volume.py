@@ -138,7 +138,11 @@ def test_roots_on_scalp_near_true_roots(tmp_path):
     path = hairocl.synth.make_capture(tmp_path / "dense", "small", progress=False, hairs=3000,
                                       frames=1)
     cap = hairocl.load_capture(path)
-    r = roots(cap)
+    # the generator grows no hair within 65 deg of the face below the brow; the default
+    # exclusion (40 deg, for grooms made elsewhere: docs/DECISIONS.md) puts roots under the
+    # hair that covers this head's temples, so the placement is checked at the head's own
+    cfg = hairocl.Config().with_overrides(["roots.face_exclusion=65"])
+    r = roots(cap, config=cfg)
     assert len(r) > 500
     _, dist, _ = trimesh.proximity.closest_point(cap.scalp, r.positions)
     assert dist.max() < 0.5e-3
