@@ -147,21 +147,22 @@ def observer_error(capture, volume, theta: np.ndarray, conf: np.ndarray, config=
     G = capture.groundtruth()["positions"][:, 0].astype(np.float64)
     t = np.diff(G, axis=1)
     n = np.linalg.norm(t, axis=-1)
-    ok = np.isfinite(n) & (n > 0)
-    pts, tan = G[:, :-1][ok], t[ok] / n[ok][:, None]
+    seg = np.isfinite(n) & (n > 0)
+    pts, tan = G[:, :-1][seg], t[seg] / n[seg][:, None]
     in_masks = seen_by_masks(capture, pts, 0)       # all of the hair: it hides itself
     seen = seen_by_views(capture, pts, 0, in_masks).sum(axis=1) >= 2
     pick = np.random.default_rng(seed).choice(len(pts), min(samples, len(pts)), replace=False)
     P, T = pts[pick], tan[pick]
     cfg = config.growth if config is not None else None
     o, used = Observer(volume, theta, conf, cfg, device)(P, np.zeros(len(P), int), T)
-    ok = used > 0
+    got = used > 0
     err = np.degrees(np.arccos(np.clip(np.abs(np.sum(o * T, axis=1)), 0, 1)))
     depth = volume.ld(pts[seen], 0) if seen.any() else np.array([np.nan])
-    vis = ok & seen[pick]
-    return {"observed_share": float(ok.mean()),
-            "observed_error_deg": float(np.median(err[ok])) if ok.any() else float("nan"),
-            "observed_error_seen_deg": float(np.median(err[vis])) if vis.any() else float("nan"),
+    got_seen = got & seen[pick]
+    return {"observed_share": float(got.mean()),
+            "observed_error_deg": float(np.median(err[got])) if got.any() else float("nan"),
+            "observed_error_seen_deg": (float(np.median(err[got_seen])) if got_seen.any()
+                                        else float("nan")),
             "seen_hull_depth_mm": float(np.median(depth) * 1e3)}
 
 
