@@ -114,6 +114,32 @@ SKIN_SMOOTHER = 1.5     # ... and not this much smoother than hair (feature unit
 REFITS = 0              # refits of the model to its own labels (1 measured worse: it drifts)
 SEED_ERODE = 2           # px: seeds keep this far from the rule's label edges
 MODEL_SAMPLES = 200_000  # pixels drawn (over the capture's first frame) to fit the model
+ENCLOSED_RING = 0.9      # a skin region this much ringed by hair ...
+ENCLOSED_AREA = 0.05     # ... and under this share of the image's skin is lit hair (issue 14)
+
+
+def fill_enclosed_skin(labels: np.ndarray) -> np.ndarray:
+    """Labels with small skin regions inside hair relabelled hair. A highlight on hair is
+    bright, smooth and of the hair's own chroma; per pixel it keys as skin (ruby: 3.6% of
+    its hair pixels), and those holes end hairs and take roots. Skin in view (face, neck,
+    hands) borders the screen or other skin and is large: kept. A region counts as
+    enclosed when ENCLOSED_RING of the pixels around it are hair, and as small under
+    ENCLOSED_AREA of the image's skin."""
+    import cv2
+    skin = (labels == SKIN).astype(np.uint8)
+    n, cc, stats, _ = cv2.connectedComponentsWithStats(skin, connectivity=8)
+    if n <= 2:
+        return labels
+    out, total, k = labels.copy(), int(skin.sum()), np.ones((3, 3), np.uint8)
+    H, W = labels.shape
+    for c in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] <= ENCLOSED_AREA * total) + 1:
+        x, y, w, h = stats[c, :4]
+        ys, xs = slice(max(y - 1, 0), min(y + h + 1, H)), slice(max(x - 1, 0), min(x + w + 1, W))
+        region = cc[ys, xs] == c
+        ring = cv2.dilate(region.astype(np.uint8), k).astype(bool) & ~region
+        if np.mean(labels[ys, xs][ring] == HAIR) >= ENCLOSED_RING:
+            out[ys, xs][region] = HAIR
+    return out
 
 
 def _texture_split(energy: np.ndarray) -> float:
@@ -203,7 +229,7 @@ def adaptive_key(image: np.ndarray, model: ColourModel | None, cfg: SegmentConfi
     rgb = _denoised(image, cfg.denoise)
     if model is None:
         return key_image(rgb, cfg)
-    return _classify(model, features(rgb), cfg.smooth)
+    return fill_enclosed_skin(_classify(model, features(rgb), cfg.smooth))
 
 
 def capture_segment_config(capture: Capture, config: Config | SegmentConfig | None) -> SegmentConfig:
@@ -255,7 +281,8 @@ def segment(capture: Capture, config: Config | SegmentConfig | None = None,
                 out[j, k] = key_image(capture.image(j, k), cfg)
             elif k == 0:
                 f, rule = first.pop(j)
-                out[j, k] = rule if model is None else _classify(model, f, cfg.smooth)
+                out[j, k] = rule if model is None else fill_enclosed_skin(
+                    _classify(model, f, cfg.smooth))
             else:
                 out[j, k] = adaptive_key(capture.image(j, k), model, cfg)
         if bar:

@@ -134,3 +134,30 @@ def test_keying_learns_a_close_hair_and_skin_pair():
     rule = np.mean([iou(key_image(i, cfg), t) for i, t in zip(imgs, labs)])
     learnt = np.mean([iou(adaptive_key(i, model, cfg), t) for i, t in zip(imgs, labs)])
     assert learnt >= 0.8 and learnt > rule + 0.1, (learnt, rule)
+
+
+def test_small_skin_holes_in_hair_become_hair():
+    """A highlight on hair keys as skin per pixel; fill_enclosed_skin gives such holes back
+    to the hair, and keeps skin that borders the screen, large skin and skin beside skin."""
+    from hairocl.segment import BACKGROUND, fill_enclosed_skin
+    rng = np.random.default_rng(7)
+    H, W = 120, 160
+    lab = np.full((H, W), BACKGROUND, np.uint8)
+    lab[10:110, 20:140] = HAIR
+    lab[40:110, 60:100] = SKIN                    # a face, open to the screen below
+    holes = []
+    for _ in range(6):                            # highlights: small holes inside the hair
+        y, x = rng.integers(14, 30), rng.integers(24, 130)
+        h, w = rng.integers(2, 6, size=2)
+        lab[y:y + h, x:x + w] = SKIN
+        holes.append((slice(y, y + h), slice(x, x + w)))
+    lab[60:64, 138:142] = SKIN                    # small, but on the silhouette: open to the screen
+    lab[50:90, 24:50] = SKIN                      # enclosed, but large (an ear, a hand): kept
+    out = fill_enclosed_skin(lab)
+    for ys, xs in holes:
+        assert (out[ys, xs] == HAIR).all()
+    assert (out[40:110, 60:100] == SKIN).all()
+    assert (out[60:64, 138:142] == SKIN).all()
+    assert (out[50:90, 24:50] == SKIN).all()
+    changed = out != lab
+    assert (lab[changed] == SKIN).all() and (out[changed] == HAIR).all()
