@@ -234,13 +234,18 @@ class GrowthConfig:
 
 @dataclass
 class NoiseConfig:
-    """Noisy-hair removal (Eq. 10)."""
+    """Grown hairs' clean-up: the tips the stop rules ran past, then noisy-hair removal (Eq. 10)."""
 
     threshold: float = _p(-1.0, "1/m", "E_N threshold; negative means median + mad_k x MAD")
     mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation", lo=0.0)
     min_length: float = _p(10e-3, "m", "median and MAD are taken over hairs at least this long: "
                                        "E_N grows with length, and a crowd of stubs (roots in "
                                        "unseen places) drove the threshold to zero", lo=0.0)
+    tip_trim: float = _p(0.0, "m", "a hair that a stop rule ended (any reason but "
+                                   "growth.max_length) loses this much of its tip: the rules "
+                                   "fire only after the tip has left the hair (reached the "
+                                   "hull's surface, or run unobserved); 0 keeps every point "
+                                   "(the paper) (docs/DECISIONS.md)", lo=0.0)
 
 
 @dataclass

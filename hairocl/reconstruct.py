@@ -22,7 +22,7 @@ from .orientation import OrientationBank
 from .roots import Roots
 from .roots import roots as find_roots
 from .segment import segment
-from .strands import Strands, finish, grow
+from .strands import Strands, finish, grow, trim_tips
 from .volume import Volume, carve
 
 
@@ -206,6 +206,8 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     segmentation, so that only hair pixels count), capture metadata and the report."""
     from .colour import view_colours
     t0 = time.perf_counter()
+    if stop is not None:
+        count = trim_tips(count, stop, config.noise, config.growth.segment_length)
     strands = finish(positions, count, config)
     strands.root_colours = view_colours(capture, positions, count, labels)
     if stop is not None:

@@ -386,9 +386,24 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     return positions, count, stop_code
 
 
-def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:
-    """Noise measure and removal (Eq. 10); hairs of a single point are dropped too."""
+def trim_tips(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) -> np.ndarray:
+    """Point counts with noise.tip_trim taken off every hair a stop rule ended (stop codes
+    index STOP_REASONS; a hair at growth.max_length keeps its tip): past the stop's trigger
+    the tip is no longer on hair, it had only not yet been caught."""
+    cut = int(round(cfg.tip_trim / ls))
+    if cut <= 0:
+        return count
+    ended = np.asarray(stop) != STOP_REASONS.index("max_length")
+    return np.where(ended, np.maximum(1, count - cut), count).astype(count.dtype)
+
+
+def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None,
+           stop: np.ndarray | None = None) -> Strands:
+    """The stopped hairs' tips trimmed (noise.tip_trim, given the stop codes), then noise
+    measure and removal (Eq. 10); hairs of a single point are dropped too."""
     cfg = config or Config()
+    if stop is not None:
+        count = trim_tips(count, stop, cfg.noise, cfg.growth.segment_length)
     noise = noise_measure(positions.astype(np.float64), count, cfg.growth.segment_length)
     thr = noise_threshold(noise, cfg.noise, (count - 1) * cfg.growth.segment_length)
     keep = (noise <= thr) & (count >= 2)

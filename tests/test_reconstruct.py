@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.strands import noise_measure, noise_threshold
+from hairocl.strands import STOP_REASONS, finish, noise_measure, noise_threshold, trim_tips
 from hairocl.config import NoiseConfig
 from devices import DEVICE
 
@@ -102,6 +102,29 @@ def test_noise_measure_matches_eq10():
     noise = np.array([1.0, 2, 3, 4, 100])
     assert noise_threshold(noise, NoiseConfig()) == pytest.approx(3 + 3 * 1)
     assert noise_threshold(noise, NoiseConfig(threshold=7.0)) == 7.0
+
+
+def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
+    """noise.tip_trim: every reason but max_length loses round(trim / Ls) points, a hair
+    never falls under one point, 0 keeps every point; finish() applies it given the codes."""
+    rng = np.random.default_rng(1)
+    n = len(STOP_REASONS) * 3
+    stop = np.tile(np.arange(len(STOP_REASONS)), 3).astype(np.int8)
+    count = rng.integers(2, 40, n).astype(np.int32)
+    Ls = 0.8e-3
+    cfg = NoiseConfig(tip_trim=7.9e-3)                  # rounds to 10 segments
+    got = trim_tips(count, stop, cfg, Ls)
+    ended = stop != STOP_REASONS.index("max_length")
+    assert np.array_equal(got[~ended], count[~ended])
+    assert np.array_equal(got[ended], np.maximum(1, count[ended] - 10))
+    assert np.array_equal(trim_tips(count, stop, NoiseConfig(), Ls), count)
+    c = hairocl.Config()
+    c.noise.tip_trim = 7.9e-3
+    pos = np.cumsum(rng.normal(size=(n, 2, 40, 3)) * 1e-4, axis=2).astype(np.float32)
+    s = finish(pos, count, c, stop)
+    kept = got >= 2
+    assert np.array_equal(s.root_index, np.nonzero(kept)[0])
+    assert np.array_equal(s.point_count, got[kept])
 
 
 def test_static_capture(tmp_path):
