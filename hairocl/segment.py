@@ -142,6 +142,11 @@ def fill_enclosed_skin(labels: np.ndarray) -> np.ndarray:
     return out
 
 
+def _model_labels(model: ColourModel, feats: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
+    """A view's labels from the capture's model: the argmax, then lit holes in hair filled."""
+    return fill_enclosed_skin(_classify(model, feats, cfg.smooth))
+
+
 def _texture_split(energy: np.ndarray) -> float:
     """Otsu's threshold of the texture energy: where textured (hair) and smooth (skin,
     screen, clothes) pixels part."""
@@ -229,7 +234,7 @@ def adaptive_key(image: np.ndarray, model: ColourModel | None, cfg: SegmentConfi
     rgb = _denoised(image, cfg.denoise)
     if model is None:
         return key_image(rgb, cfg)
-    return fill_enclosed_skin(_classify(model, features(rgb), cfg.smooth))
+    return _model_labels(model, features(rgb), cfg)
 
 
 def capture_segment_config(capture: Capture, config: Config | SegmentConfig | None) -> SegmentConfig:
@@ -281,8 +286,7 @@ def segment(capture: Capture, config: Config | SegmentConfig | None = None,
                 out[j, k] = key_image(capture.image(j, k), cfg)
             elif k == 0:
                 f, rule = first.pop(j)
-                out[j, k] = rule if model is None else fill_enclosed_skin(
-                    _classify(model, f, cfg.smooth))
+                out[j, k] = rule if model is None else _model_labels(model, f, cfg)
             else:
                 out[j, k] = adaptive_key(capture.image(j, k), model, cfg)
         if bar:

@@ -397,13 +397,10 @@ def trim_tips(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) 
     return np.where(ended, np.maximum(1, count - cut), count).astype(count.dtype)
 
 
-def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None,
-           stop: np.ndarray | None = None) -> Strands:
-    """The stopped hairs' tips trimmed (noise.tip_trim, given the stop codes), then noise
-    measure and removal (Eq. 10); hairs of a single point are dropped too."""
+def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:
+    """Noise measure and removal (Eq. 10); hairs of a single point are dropped too (counts
+    as trim_tips leaves them, where tips are trimmed)."""
     cfg = config or Config()
-    if stop is not None:
-        count = trim_tips(count, stop, cfg.noise, cfg.growth.segment_length)
     noise = noise_measure(positions.astype(np.float64), count, cfg.growth.segment_length)
     thr = noise_threshold(noise, cfg.noise, (count - 1) * cfg.growth.segment_length)
     keep = (noise <= thr) & (count >= 2)

@@ -106,7 +106,7 @@ def test_noise_measure_matches_eq10():
 
 def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
     """noise.tip_trim: every reason but max_length loses round(trim / Ls) points, a hair
-    never falls under one point, 0 keeps every point; finish() applies it given the codes."""
+    never falls under one point, 0 keeps every point; finish() keeps the trimmed counts."""
     rng = np.random.default_rng(1)
     n = len(STOP_REASONS) * 3
     stop = np.tile(np.arange(len(STOP_REASONS)), 3).astype(np.int8)
@@ -121,7 +121,7 @@ def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
     c = hairocl.Config()
     c.noise.tip_trim = 7.9e-3
     pos = np.cumsum(rng.normal(size=(n, 2, 40, 3)) * 1e-4, axis=2).astype(np.float32)
-    s = finish(pos, count, c, stop)
+    s = finish(pos, trim_tips(count, stop, c.noise, Ls), c)
     kept = got >= 2
     assert np.array_equal(s.root_index, np.nonzero(kept)[0])
     assert np.array_equal(s.point_count, got[kept])
