@@ -201,6 +201,11 @@ class GrowthConfig:
     a2: float = _p(3e-3, "m", "E_B^S ramp start", gt=0.0)
     b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1", lo=0.0)
     b2: float = _p(3e-3, "m", "E_B^H ramp start", gt=0.0)
+    depth_free: float = _p(0.0, "m", "E_B^D (not in the paper): tips deeper than this inside "
+                                     "the hull are pushed out towards the seen layer; 0 (the "
+                                     "default) turns it off: it lifts fibermesh's hair but "
+                                     "costs ruby and both presets (docs/DECISIONS.md)", lo=0.0)
+    depth_ramp: float = _p(10e-3, "m", "E_B^D reaches E_B's full weight this far past depth_free", gt=0.0)
     alpha5: float = _p(0.0, "1", "weight of E_F, the normal-flow position term between frames "
                        "(not in the paper; docs/DECISIONS.md): 0 turns it and the flow off", lo=0.0)
     flow_ridge: float = _p(1e-3, "1", "E_F's quadratic is M / tr M + ridge I: directions no "

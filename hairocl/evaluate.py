@@ -130,19 +130,33 @@ def _match(lines: np.ndarray, counts: np.ndarray, tree0, gid: np.ndarray,
     """Per polyline [F, P, 3] (first counts[i] points): the true strand most of its frame-0
     points are nearest to (never strand exclude[i]); -1 where there is none."""
     match = np.full(len(lines), -1)
-    for h, (line, n) in enumerate(zip(lines, counts)):
-        if exclude is None:
-            _, nn = tree0.query(line[0, :n])
-            near = gid[nn]
-        else:
-            _, nn = tree0.query(line[0, :n], k=64)
-            ids = gid[nn]
-            own = ids == exclude[h]
-            first = np.argmax(~own, axis=1)
-            near = ids[np.arange(len(ids)), first][~own.all(axis=1)]
-        if len(near):
-            match[h] = np.bincount(near).argmax()
+    counts = np.asarray(counts, int)
+    if len(lines) == 0 or counts.sum() == 0:
+        return match
+    hair = np.repeat(np.arange(len(lines)), counts)           # one query for every point
+    idx = np.arange(lines.shape[2])[None] < counts[:, None]
+    pts = lines[:, 0][idx]
+    if exclude is None:
+        _, nn = tree0.query(pts, workers=-1)
+        near, owner = gid[nn], hair
+    else:
+        _, nn = tree0.query(pts, k=64, workers=-1)
+        ids = gid[nn]
+        own = ids == np.asarray(exclude)[hair][:, None]
+        first = np.argmax(~own, axis=1)
+        keep = ~own.all(axis=1)
+        near, owner = ids[np.arange(len(ids)), first][keep], hair[keep]
+    for h, ids_h in zip(*_split(owner, near)):
+        match[h] = np.bincount(ids_h).argmax()
     return match
+
+
+def _split(owner: np.ndarray, values: np.ndarray):
+    """values grouped by owner (owner sorted ascending): the owners and their runs."""
+    if len(owner) == 0:
+        return [], []
+    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    return owner[starts], np.split(values, starts[1:])
 
 
 def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, match: np.ndarray
@@ -152,14 +166,17 @@ def _drift(lines: np.ndarray, counts: np.ndarray, G: np.ndarray, match: np.ndarr
     strand in frame k; NaN where unmatched."""
     F = G.shape[1]
     out = np.full(len(lines), np.nan)
+    counts = np.asarray(counts, int)
     for m in np.unique(match[match >= 0]):   # one tree per matched strand and frame
         hairs = np.nonzero(match == m)[0]
+        n = counts[hairs]
+        idx = np.arange(lines.shape[2])[None] < n[:, None]
         dists = np.empty((len(hairs), F))
         for k in range(F):
             gk = G[m, k]
             tree = cKDTree(gk[np.isfinite(gk[:, 0])])
-            for i, h in enumerate(hairs):
-                dists[i, k] = tree.query(lines[h, k, :counts[h]])[0].mean()
+            d = tree.query(lines[hairs, k][idx])[0]
+            dists[:, k] = [part.mean() for part in np.split(d, np.cumsum(n)[:-1])]
         out[hairs] = np.mean(np.abs(dists - dists[:, :1]), axis=1)
     return out
 

@@ -54,6 +54,9 @@ class SegmentStep:
             raise ValueError(f"growth.distance = '{cfg.distance}': expected 'chord' or 'paper'")
         if not cfg.a2 > cfg.a1 or not cfg.b2 > cfg.b1:
             raise ValueError("growth ramps need a2 > a1 and b2 > b1")
+        if cfg.depth_free > 0 and cfg.depth_free < cfg.a2:
+            raise ValueError(f"growth.depth_free = {cfg.depth_free} m: expected 0 (off) or at "
+                             f"least growth.a2 = {cfg.a2} m (the two ramps share a residual)")
         self.frames = int(frames)
         self.flow_term = uses_flow(cfg, self.frames)
         defines = {"NCAM": max(1, len(volume.cameras)), "VIS_T": "uchar", "DEGENERACY": 0.0,
@@ -65,7 +68,8 @@ class SegmentStep:
                    "RB2": float(cfg.b2), "WMIN": float(cfg.w_min), "WSCALE": float(cfg.w_scale),
                    "MAXIT": int(cfg.max_iterations), "TOL": float(cfg.tolerance),
                    "LAMBDA0": float(cfg.damping), "ALPHA5": float(cfg.alpha5),
-                   "FLOW_TERM": int(self.flow_term)}
+                   "FLOW_TERM": int(self.flow_term), "DEPTH_TERM": int(cfg.depth_free > 0),
+                   "RD1": float(cfg.depth_free), "RDR": float(cfg.depth_ramp)}
         self.k_step = self.rt.kernel("grow", "grow_step", defines)
         self.k_lin = self.rt.kernel("grow", "grow_linearize", defines)
         self.grid = grid_record(volume)

@@ -24,6 +24,7 @@ from .errors import CaptureError
 CAM_STRIDE = 24
 MAX_DIST_PX = 255
 CARVE_BATCH_BYTES = 256 << 20  # device memory for one carve launch
+LD_CACHE_BYTES = 256 << 20     # float32 ld frames Volume.ld keeps widened at once
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,10 @@ class Volume:
         """Frame's ld as float32 (the half field widened once, then cached)."""
         cache = self.__dict__.setdefault("_ld_cache", {})
         if frame not in cache:
-            if len(cache) >= 4:  # a few frames at a time: a whole capture's worth is large
+            need = self.ld_field[frame].size * 4
+            # as many frames as LD_CACHE_BYTES holds (a whole capture's worth can be large);
+            # a count of frames instead thrashed when callers cycle over more frames than it
+            while cache and need * (len(cache) + 1) > LD_CACHE_BYTES:
                 cache.pop(next(iter(cache)))
             cache[frame] = self.ld_field[frame].astype(np.float32)
         return cache[frame]

@@ -179,7 +179,8 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
  *   9-11 E_C   sqrt(alpha3) (R0 / Ls)^2 theta^2 n, theta = angle(d_k, p_k), n the unit
  *              direction from p_k towards d_k in p_k's tangent plane (|.|^2 = the paper's
  *              (R0 theta / Ls)^4), segments l >= 2
- *   12   E_B^S sqrt(alpha4) max(0, (A2 - ld(P_k + Ls d_k)) / (A2 - A1))
+ *   12   E_B^S sqrt(alpha4) max(0, (A2 - ld(P_k + Ls d_k)) / (A2 - A1)), or (DEPTH_TERM)
+ *        E_B^D sqrt(alpha4) max(0, (ld - D1) / DR) where ld > D1 >= A2 (not in the paper)
  *   13   E_B^H sqrt(alpha4) max(0, (B2 - lh(P_k + Ls d_k)) / (B2 - B1))
  *   14-16 E_F  sqrt(alpha5) (R_k (X_{k-1} - X_k) - t_k) / Ls, X_k = P_k + Ls d_k, k >= 1, with
  *              frame k's flow rows (R_k, t_k) from grow_observe (FLOW_TERM; zero rows: unseen)
@@ -189,7 +190,7 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
     !defined(ALPHA4) || !defined(LS) || !defined(R0) || !defined(RA1) || !defined(RA2) || \
     !defined(RB1) || !defined(RB2) || !defined(WMIN) || !defined(WSCALE) || \
     !defined(MAXIT) || !defined(TOL) || !defined(LAMBDA0) || !defined(ALPHA5) || \
-    !defined(FLOW_TERM)
+    !defined(FLOW_TERM) || !defined(DEPTH_TERM) || !defined(RD1) || !defined(RDR)
 #error "grow.cl's segment step needs the growth defines (see hairocl/growth.py)"
 #endif
 #define NROW 17
@@ -318,6 +319,13 @@ inline void linearize(const frame_in_t *in, const float3 *d, const float3 *e1, c
         const float s = -cb * (float)LS / ((float)RA2 - (float)RA1);
         J[12][2] = s * dot(fs.xyz, a1); J[12][3] = s * dot(fs.xyz, a2);
     }
+#if DEPTH_TERM
+    else if (fs.w > (float)RD1) {  /* E_B^D shares row 12: RD1 >= RA2, so never both */
+        r[12] = cb * (fs.w - (float)RD1) / (float)RDR;
+        const float s = cb * (float)LS / (float)RDR;
+        J[12][2] = s * dot(fs.xyz, a1); J[12][3] = s * dot(fs.xyz, a2);
+    }
+#endif
     const float4 fh = field_at(0, lhg, g, 0, x, 1.0f);
     const float th2 = ((float)RB2 - fh.w) / ((float)RB2 - (float)RB1);
     if (th2 > 0.0f) {

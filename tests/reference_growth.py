@@ -7,6 +7,26 @@ import numpy as np
 from scipy.optimize import least_squares
 
 
+def trilinear(field, frames, points, volume, outward):
+    """Trilinear samples (float64) of field [F?, nx, ny, nz] at points [n, 3], frame frames[i]
+    for point i (None: a single field), continued past the grid by outward x the distance:
+    what Volume.ld / Volume.lh return, for all frames in one call (the LM reference calls
+    it thousands of times per hair)."""
+    g = volume.grid
+    hi = np.array(g.shape) - 1
+    c = g.to_index(points)
+    cc = np.clip(c, 0, hi)
+    fl = np.minimum(np.floor(cc), np.maximum(hi - 1, 0)).astype(int)
+    t = cc - fl
+    v = np.zeros(len(points))
+    for corner in np.ndindex(2, 2, 2):
+        i = fl + corner
+        w = np.prod(np.where(corner, t, 1 - t), axis=1)
+        at = (i[:, 0], i[:, 1], i[:, 2]) if frames is None else (frames, i[:, 0], i[:, 1], i[:, 2])
+        v += w * field[at].astype(np.float64)
+    return v + outward * np.linalg.norm(c - cc, axis=1) * g.voxel_size
+
+
 def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None, flow=None):
     """All residual rows of one hair (F frames), in the kernel's order per frame.
 
@@ -15,6 +35,9 @@ def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None,
     Ls = cfg.segment_length
     ids = np.arange(F) if frame_ids is None else frame_ids
     W = cfg.w_min + (1 - cfg.w_min) * np.exp(-grown / cfg.w_scale)
+    X = P + cfg.segment_length * d
+    lds = trilinear(volume.ld_field, ids, X, volume, -1.0)
+    lhs = trilinear(volume.lh_field, None, X, volume, 1.0)
     out = []
     for k in range(F):
         r = np.zeros(17)
@@ -36,10 +59,10 @@ def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None,
             th = np.arctan2(sn, d[k] @ prev[k])
             if sn > 1e-12:
                 r[9:12] = np.sqrt(cfg.alpha3) * (cfg.r0 * th / cfg.segment_length) ** 2 * w / sn
-        x = P[k] + cfg.segment_length * d[k]
-        ld = float(volume.ld(x[None], ids[k])[0])
-        lh = float(volume.lh(x[None])[0])
+        ld, lh = lds[k], lhs[k]
         r[12] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.a2 - ld) / (cfg.a2 - cfg.a1))
+        if cfg.depth_free > 0 and ld > cfg.depth_free:   # E_B^D (ld > depth_free >= a2)
+            r[12] = np.sqrt(cfg.alpha4) * (ld - cfg.depth_free) / cfg.depth_ramp
         r[13] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.b2 - lh) / (cfg.b2 - cfg.b1))
         if k > 0 and flow is not None and cfg.alpha5 > 0:
             # the tips' motion back a frame, in segment lengths, against frame k's planes

@@ -28,12 +28,17 @@ def _flow_rows(rng, H, F, ridge=1e-3):
     return rows
 
 
-@pytest.mark.parametrize("distance,alpha5", [("chord", 0.0), ("paper", 0.0), ("chord", 0.5)])
-def test_jacobian_matches_finite_differences(runtime, distance, alpha5):
+# E_B^D on where the random ld (0-8 mm) is deeper than 5 mm: row 12 holds either ramp
+DEPTH = {"depth_free": 5e-3, "depth_ramp": 2e-3}
+
+
+@pytest.mark.parametrize("distance,alpha5,depth", [("chord", 0.0, False), ("paper", 0.0, False),
+                                                   ("chord", 0.5, False), ("chord", 0.0, True)])
+def test_jacobian_matches_finite_differences(runtime, distance, alpha5, depth):
     rng = np.random.default_rng(11)
     F, H = 5, 40
     vol = _fields(rng, F)
-    cfg = GrowthConfig(distance=distance, alpha5=alpha5)
+    cfg = GrowthConfig(distance=distance, alpha5=alpha5, **(DEPTH if depth else {}))
     step = SegmentStep(vol, F, cfg, runtime)
     P, prev, o, has_o, grown, segment = _problem(rng, H, F)
     P *= 0.2   # tips a fraction of a segment apart: E_F's rows stay of order one
@@ -42,6 +47,14 @@ def test_jacobian_matches_finite_differences(runtime, distance, alpha5):
     d = prev + rng.normal(0, 0.2, prev.shape)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     r, J, basis = step.linearize(P, prev, o, has_o, grown, segment, d, flow)
+    if depth:   # the kernel's row 12 is the reference's, and E_B^D is in it
+        from reference_growth import residuals
+        for i in range(H):
+            want = residuals(d[i], P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol,
+                             cfg).reshape(F, -1)[:, 12]
+            assert np.allclose(r[i, :, 12], want, rtol=1e-3, atol=2e-3), i
+        ld = np.stack([vol.ld(P[:, k] + cfg.segment_length * d[:, k], k) for k in range(F)], 1)
+        assert (r[:, :, 12][ld > 5.5e-3] > 0.4).all() and (ld > 5.5e-3).sum() > 20
     if alpha5 > 0:   # the kernel's E_F rows are the reference's
         from reference_growth import residuals
         for i in range(0, H, 7):
@@ -76,13 +89,15 @@ def test_jacobian_matches_finite_differences(runtime, distance, alpha5):
     assert checked > 1000
 
 
-@pytest.mark.parametrize("F,alpha5", [(1, 0.0), (2, 0.0), (5, 0.0), (12, 0.0), (2, 0.3),
-                                      (12, 0.3)])
-def test_energy_no_worse_than_scipy(runtime, F, alpha5):
+@pytest.mark.parametrize("F,alpha5,depth", [(1, 0.0, False), (2, 0.0, False), (5, 0.0, False),
+                                            (12, 0.0, False), (2, 0.3, False), (12, 0.3, False),
+                                            (5, 0.0, True)])
+def test_energy_no_worse_than_scipy(runtime, F, alpha5, depth):
     rng = np.random.default_rng(100 + F)
     H = 12 if F < 12 else 6
     vol = _fields(rng, F)
-    cfg = GrowthConfig(max_iterations=60, tolerance=1e-9, alpha5=alpha5)
+    cfg = GrowthConfig(max_iterations=60, tolerance=1e-9, alpha5=alpha5,
+                       **(DEPTH if depth else {}))
     step = SegmentStep(vol, F, cfg, runtime)
     P, prev, o, has_o, grown, segment = _problem(rng, H, F)
     flow = _flow_rows(rng, H, F) if alpha5 > 0 else None
@@ -100,6 +115,13 @@ def test_energy_no_worse_than_scipy(runtime, F, alpha5):
         assert np.isclose(e_k, E_kernel[i], rtol=1e-3, atol=1e-5), (e_k, E_kernel[i])
         assert e_k <= e_r * (1 + ENERGY_RTOL) + ENERGY_ATOL, (F, i, e_k, e_r, iters[i])
     assert np.allclose(np.linalg.norm(d, axis=-1), 1, atol=1e-5)
+
+
+def test_depth_ramp_inside_the_surface_ramp_is_refused(runtime):
+    """E_B^D and E_B^S share a residual row: a depth_free under a2 would overlap them."""
+    vol = _fields(np.random.default_rng(0), 2)
+    with pytest.raises(ValueError, match="depth_free"):
+        SegmentStep(vol, 2, GrowthConfig(depth_free=2e-3, a2=3e-3), runtime)
 
 
 def test_initial_directions_follow_eq9():
