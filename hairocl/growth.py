@@ -54,7 +54,7 @@ class SegmentStep:
             raise ValueError(f"growth.distance = '{cfg.distance}': expected 'chord' or 'paper'")
         if not cfg.a2 > cfg.a1 or not cfg.b2 > cfg.b1:
             raise ValueError("growth ramps need a2 > a1 and b2 > b1")
-        if cfg.depth_free > 0 and cfg.depth_free < cfg.a2:
+        if 0 < cfg.depth_free < cfg.a2:
             raise ValueError(f"growth.depth_free = {cfg.depth_free} m: expected 0 (off) or at "
                              f"least growth.a2 = {cfg.a2} m (the two ramps share a residual)")
         self.frames = int(frames)

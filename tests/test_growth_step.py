@@ -8,7 +8,7 @@ import pytest
 from hairocl.config import GrowthConfig
 from hairocl.growth import SegmentStep, initial_directions
 from reference_growth import energy, random_fields as _fields, random_problem as _problem, \
-    solve_reference
+    residuals, solve_reference
 
 ENERGY_RTOL, ENERGY_ATOL = 1e-3, 1e-6   # issue 5: E_kernel <= E_ref (1 + 1e-3) + 1e-6
 JAC_RTOL = 2e-2                          # float32 central differences, h = 1e-3 rad
@@ -48,7 +48,6 @@ def test_jacobian_matches_finite_differences(runtime, distance, alpha5, depth):
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     r, J, basis = step.linearize(P, prev, o, has_o, grown, segment, d, flow)
     if depth:   # the kernel's row 12 is the reference's, and E_B^D is in it
-        from reference_growth import residuals
         for i in range(H):
             want = residuals(d[i], P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol,
                              cfg).reshape(F, -1)[:, 12]
@@ -56,7 +55,6 @@ def test_jacobian_matches_finite_differences(runtime, distance, alpha5, depth):
         ld = np.stack([vol.ld(P[:, k] + cfg.segment_length * d[:, k], k) for k in range(F)], 1)
         assert (r[:, :, 12][ld > 5.5e-3] > 0.4).all() and (ld > 5.5e-3).sum() > 20
     if alpha5 > 0:   # the kernel's E_F rows are the reference's
-        from reference_growth import residuals
         for i in range(0, H, 7):
             want = residuals(d[i], P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol,
                              cfg, flow=flow[i]).reshape(F, -1)[:, 14:]
