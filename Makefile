@@ -33,8 +33,11 @@ demo: venv
 	@echo "  result/strands.usdc         open in usdview, Houdini or Blender; hair/*.hair, strands.ply"
 	@echo "  result/evaluation.json      the figures printed above; report.json: timings, counts"
 
+# The suite's files run over TEST_WORKERS processes (pytest-xdist; a file's tests stay
+# together, so each module's fixture is built once). Much of a test runs on one core.
+TEST_WORKERS ?= 2
 test: venv
-	$(BIN)/python -m pytest -q -ra
+	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS) --dist loadfile
 
 bench: venv
 	$(BIN)/python -m bench all --json bench/results.json

@@ -63,28 +63,36 @@ def _view(cam, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _in_mask(capture: Capture, j: int, k: int, points: np.ndarray, ok: np.ndarray,
              flat: np.ndarray) -> np.ndarray:
     """bool [P]: seen by camera j (ok), not hidden by the scalp mesh, on a hair pixel of its
-    frame-k labels."""
+    frame-k labels. Rays are cast only from the points on hair pixels."""
     c = capture.cameras[j]
-    ok = ok.copy()
-    d = c.center - points
-    dist = np.linalg.norm(d, axis=1)
-    d /= dist[:, None]
+    ok = ok & (capture.mask(j, k).reshape(-1)[flat] == 2)
     idx = np.nonzero(ok)[0]
     if len(idx):
+        d = c.center - points[idx]
+        dist = np.linalg.norm(d, axis=1)
+        d /= dist[:, None]
         locs, rays, _ = capture.scalp.ray.intersects_location(
-            points[idx] + d[idx] * 1e-4, d[idx], multiple_hits=False)
+            points[idx] + d * 1e-4, d, multiple_hits=False)
         if len(rays):
-            hidden = np.linalg.norm(locs - points[idx][rays], axis=1) < dist[idx][rays]
+            hidden = np.linalg.norm(locs - points[idx][rays], axis=1) < dist[rays]
             ok[idx[rays[hidden]]] = False
-    return ok & (capture.mask(j, k).reshape(-1)[flat] == 2)
+    return ok
 
 
-def seen_by_masks(capture: Capture, points: np.ndarray, k: int) -> np.ndarray:
+def views(capture: Capture, points: np.ndarray) -> list:
+    """Per camera, where it sees points: _view's (ok, flat, z), computed once for
+    seen_by_masks and seen_by_views."""
+    return [_view(c, points) for c in capture.cameras]
+
+
+def seen_by_masks(capture: Capture, points: np.ndarray, k: int,
+                  in_view: list | None = None) -> np.ndarray:
     """bool [P, C]: in the camera's view, not hidden by the scalp mesh, on a hair pixel of
-    that camera's frame-k labels (the capture's masks)."""
+    that camera's frame-k labels (the capture's masks). in_view: views(capture, points)."""
+    in_view = views(capture, points) if in_view is None else in_view
     out = np.zeros((len(points), capture.n_cameras), bool)
-    for j, c in enumerate(capture.cameras):
-        out[:, j] = _in_mask(capture, j, k, points, *_view(c, points)[:2])
+    for j, (ok, flat, _) in enumerate(in_view):
+        out[:, j] = _in_mask(capture, j, k, points, ok, flat)
     return out
 
 
@@ -92,13 +100,15 @@ HAIR_DEPTH_TOL = 3e-3   # m: a true point within this of the nearest hair along 
 
 
 def seen_by_views(capture: Capture, points: np.ndarray, k: int,
-                  masks: np.ndarray | None = None, tol: float = HAIR_DEPTH_TOL) -> np.ndarray:
+                  masks: np.ndarray | None = None, tol: float = HAIR_DEPTH_TOL,
+                  in_view: list | None = None) -> np.ndarray:
     """bool [P, C]: seen_by_masks (or the given masks), and not behind other hair: within tol
     of the nearest of the points (the true hair of frame k, densely sampled) that fall on the
-    same pixel. A hair mask says where hair is; this says which hair a camera sees."""
+    same pixel. A hair mask says where hair is; this says which hair a camera sees.
+    in_view: views(capture, points)."""
+    in_view = views(capture, points) if in_view is None else in_view
     seen = np.zeros((len(points), capture.n_cameras), bool)
-    for j, c in enumerate(capture.cameras):
-        ok, flat, z = _view(c, points)
+    for j, (c, (ok, flat, z)) in enumerate(zip(capture.cameras, in_view)):
         front = np.full(c.height * c.width, np.inf)
         np.minimum.at(front, flat[ok], z[ok])
         vis = ok & (z <= front[flat] + tol)

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .accuracy import seen_by_masks, seen_by_views
+from .accuracy import seen_by_masks, seen_by_views, views
 from .capture import Capture
 from .strands import Strands
 
@@ -18,24 +18,48 @@ SPACING = 1e-3  # m: both strand sets resampled to points this far apart
 
 
 def _points(pos: np.ndarray, count=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points, unit tangents and hair index of polylines [H, P, 3] resampled at SPACING."""
-    pts, tans, ids = [], [], []
-    for h, line in enumerate(pos):
-        line = line[np.isfinite(line[:, 0])] if count is None else line[: count[h]]
-        if len(line) < 2:
-            continue
-        seg = np.diff(line, axis=0)
-        L = np.linalg.norm(seg, axis=1)
-        s = np.concatenate([[0], np.cumsum(L)])
-        q = np.arange(0, s[-1], SPACING)
-        i = np.clip(np.searchsorted(s, q, side="right") - 1, 0, len(seg) - 1)
-        f = ((q - s[i]) / np.maximum(L[i], 1e-12))[:, None]
-        pts.append(line[i] + f * seg[i])
-        tans.append(seg[i] / np.maximum(L[i], 1e-12)[:, None])
-        ids.append(np.full(len(q), h))
-    if not pts:
+    """Points, unit tangents and hair index of polylines [H, P, 3] resampled at SPACING
+    (a polyline's finite points, or its first count[h]; those with under 2 give none).
+
+    All polylines at once; each point is what resampling that polyline alone gives, to
+    the last bit (the same sums in the same order)."""
+    H, P = pos.shape[:2]
+    if count is None:
+        valid = np.isfinite(pos[..., 0])
+        pos = np.take_along_axis(pos, np.argsort(~valid, axis=1, kind="stable")[..., None], 1)
+    else:
+        valid = np.arange(P)[None] < np.asarray(count)[:, None]
+    n = valid.sum(axis=1)
+    n = np.where(n >= 2, n, 0)                                   # points per usable line
+    if H == 0 or not n.any():
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int)
-    return np.concatenate(pts), np.concatenate(tans), np.concatenate(ids)
+    seg = np.diff(pos, axis=1)                                   # [H, P-1, 3]
+    has_seg = np.arange(P - 1)[None] < (n - 1)[:, None]
+    L = np.zeros((H, P - 1))
+    L[has_seg] = np.linalg.norm(seg[has_seg], axis=1)
+    s = np.concatenate([np.zeros((H, 1)), np.cumsum(L, axis=1)], axis=1)   # arc length [H, P]
+    length = s[np.arange(H), np.maximum(n - 1, 0)]
+    nq = np.where(n > 0, np.ceil(length / SPACING), 0).astype(np.int64)  # np.arange's count
+    hq = np.repeat(np.arange(H), nq)
+    q = (np.arange(len(hq)) - np.repeat(np.cumsum(nq) - nq, nq)) * SPACING
+    i = _count_at_most(s, n, hq, q) - 1           # np.searchsorted(s, q, side="right") - 1
+    i = np.clip(i, 0, np.maximum(n[hq] - 2, 0))
+    Li = np.maximum(L[hq, i], 1e-12)
+    si = seg[hq, i]
+    pts = pos[hq, i] + ((q - s[hq, i]) / Li)[:, None] * si
+    return pts, si / Li[:, None], hq
+
+
+def _count_at_most(s: np.ndarray, n: np.ndarray, hq: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """For each query q (of line hq, ascending within a line): how many of that line's
+    first n[hq] arc lengths s[hq] are <= q. One stable sort of every value and query."""
+    hs, js = np.nonzero(np.arange(s.shape[1])[None] < n[:, None])
+    hair = np.concatenate([hs, hq])
+    value = np.concatenate([s[hs, js], q])
+    is_query = np.concatenate([np.zeros(len(hs), bool), np.ones(len(hq), bool)])
+    order = np.lexsort((is_query, value, hair))   # ties: arc lengths before queries
+    below = np.cumsum(~is_query[order])[is_query[order]]   # queries stay in their order
+    return below - (np.cumsum(n) - n)[hq]
 
 
 def _matched(a_pts, a_tan, b_tree, b_tan, thresholds=THRESHOLDS, k: int = 32) -> list:
@@ -44,19 +68,30 @@ def _matched(a_pts, a_tan, b_tree, b_tan, thresholds=THRESHOLDS, k: int = 32) ->
 
     The k nearest neighbours within dist are checked (vectorized); at 1 mm spacing and
     up to 4 mm, more than k candidates only occur where many strands cross, where one of
-    the k nearest nearly always matches already.
+    the k nearest nearly always matches already. The 4 nearest are asked first: a point
+    they match at every threshold, or that has no more candidates, needs no more.
     """
+    out = [np.zeros(len(a_pts), bool) for _ in thresholds]
     if len(a_pts) == 0 or b_tree is None:
-        return [np.zeros(len(a_pts), bool) for _ in thresholds]
-    k = min(k, b_tree.n)
+        return out
     dmax = max(d for d, _ in thresholds)
-    d, idx = b_tree.query(a_pts, k=k, distance_upper_bound=dmax, workers=-1)
-    d, idx = d.reshape(len(a_pts), -1), idx.reshape(len(a_pts), -1)
-    valid = np.isfinite(d)
-    safe = np.where(valid, idx, 0)
-    cos = np.abs(np.einsum("nkc,nc->nk", b_tan[safe], a_tan, optimize=True)).astype(np.float32)
-    return [np.any(valid & (d <= dist) & (cos >= np.cos(np.radians(ang))), axis=1)
-            for dist, ang in thresholds]
+    todo = np.arange(len(a_pts))
+    for kk in sorted({min(4, k, b_tree.n), min(k, b_tree.n)}):
+        d, idx = b_tree.query(a_pts[todo], k=kk, distance_upper_bound=dmax, workers=-1)
+        d, idx = d.reshape(len(todo), -1), idx.reshape(len(todo), -1)
+        valid = np.isfinite(d)
+        safe = np.where(valid, idx, 0)
+        cos = np.abs(np.einsum("nkc,nc->nk", b_tan[safe], a_tan[todo],
+                               optimize=True)).astype(np.float32)
+        done = ~valid[:, -1]                       # fewer than kk candidates: all were seen
+        hits = [np.any(valid & (d <= dist) & (cos >= np.cos(np.radians(ang))), axis=1)
+                for dist, ang in thresholds]
+        for m, hit in zip(out, hits):
+            m[todo] = hit
+        todo = todo[~(done | np.logical_and.reduce(hits))]
+        if len(todo) == 0:
+            break
+    return out
 
 
 def evaluate(strands: Strands, capture: Capture, frames=None, progress: bool = False) -> dict:
@@ -84,10 +119,12 @@ def evaluate(strands: Strands, capture: Capture, frames=None, progress: bool = F
     for k in todo:
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])
-        in_masks = seen_by_masks(capture, gp, k)
+        in_view = views(capture, gp)
+        in_masks = seen_by_masks(capture, gp, k, in_view)
         masked = in_masks.sum(axis=1) >= 2
         # seen (not hidden by other hair) is a subset of masked: match the masked points once
-        seen = (seen_by_views(capture, gp, k, in_masks).sum(axis=1) >= 2)[masked]
+        seen = seen_by_views(capture, gp, k, in_masks, in_view=in_view).sum(axis=1) >= 2
+        seen = seen[masked]
         gtree, rtree = cKDTree(gp), cKDTree(rp) if len(rp) else None
         mp = _matched(rp, rt, gtree, gtan)
         mm = _matched(gp[masked], gtan[masked], rtree, rt)

@@ -1,12 +1,15 @@
 """The temporal measures of hairocl.evaluate on hand-made strands whose answers are known:
-drift, its truth floor (drift_truth_mm), jitter."""
+drift, its truth floor (drift_truth_mm), jitter; and the resampling and oriented matching
+under precision and recall against plain one-at-a-time references."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hairocl.evaluate import _temporal
+from scipy.spatial import cKDTree
+
+from hairocl.evaluate import SPACING, THRESHOLDS, _matched, _points, _temporal
 from hairocl.strands import Strands
 
 F, P = 6, 41  # frames, points per strand (40 mm at 1 mm)
@@ -89,3 +92,65 @@ def test_drift_still_is_the_drift_of_standing_still():
     assert moving["drift_mm"] == pytest.approx(0.0, abs=1e-5)
     assert moving["drift_still_mm"] == pytest.approx(np.mean(np.arange(F)), rel=1e-6)
     assert still["drift_mm"] == pytest.approx(still["drift_still_mm"], rel=1e-9)
+
+
+def _points_one_by_one(pos, count=None):
+    """Reference: each polyline resampled on its own (what _points does for all at once)."""
+    pts, tans, ids = [np.zeros((0, 3))], [np.zeros((0, 3))], [np.zeros(0, int)]
+    for h, line in enumerate(pos):
+        line = line[np.isfinite(line[:, 0])] if count is None else line[: count[h]]
+        if len(line) < 2:
+            continue
+        seg = np.diff(line, axis=0)
+        L = np.linalg.norm(seg, axis=1)
+        s = np.concatenate([[0], np.cumsum(L)])
+        q = np.arange(0, s[-1], SPACING)
+        i = np.clip(np.searchsorted(s, q, side="right") - 1, 0, len(seg) - 1)
+        f = ((q - s[i]) / np.maximum(L[i], 1e-12))[:, None]
+        pts.append(line[i] + f * seg[i])
+        tans.append(seg[i] / np.maximum(L[i], 1e-12)[:, None])
+        ids.append(np.full(len(q), h))
+    return np.concatenate(pts), np.concatenate(tans), np.concatenate(ids)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_resampling_matches_one_polyline_at_a_time(seed):
+    """Random walks with NaN tails, NaN holes, repeated points (zero-length segments) and
+    lines of 0 or 1 point: every resampled point and tangent, to the last bit."""
+    rng = np.random.default_rng(seed)
+    H, P = 300, 60
+    pos = np.cumsum(rng.normal(scale=1.5e-3, size=(H, P, 3)), axis=1)
+    count = rng.integers(0, P + 1, H)
+    count[:3] = [0, 1, 2]
+    pos[np.arange(P)[None] >= count[:, None]] = np.nan
+    rep = rng.random((H, P)) < 0.1                           # repeated points
+    pos[:, 1:][rep[:, 1:]] = pos[:, :-1][rep[:, 1:]]
+    holed = pos.copy()
+    holed[rng.random((H, P)) < 0.05] = np.nan                # holes for the finite-points path
+    for args in ((pos, count), (holed, None)):
+        got, want = _points(*args), _points_one_by_one(*args)
+        assert len(want[0]) > 1000
+        for g, w in zip(got, want):
+            assert g.shape == w.shape and np.array_equal(g, w)
+
+
+def test_oriented_match_agrees_with_brute_force():
+    """_matched against every pair's distance and angle, the k = 32 nearest within the
+    largest distance: clusters dense enough that many points have more than 32 candidates
+    and the first 4 alone would not decide."""
+    rng = np.random.default_rng(5)
+    centres = rng.uniform(0, 0.03, (40, 3))
+    b = (centres[rng.integers(0, 40, 4000)] + rng.normal(scale=2e-3, size=(4000, 3)))
+    a = (centres[rng.integers(0, 40, 1500)] + rng.normal(scale=3e-3, size=(1500, 3)))
+    unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)  # noqa: E731
+    bt, at = unit(rng.normal(size=(4000, 3))), unit(rng.normal(size=(1500, 3)))
+    got = _matched(a, at, cKDTree(b), bt)
+    d = np.linalg.norm(a[:, None] - b[None], axis=-1)
+    near = np.argsort(d, axis=1)[:, :32]
+    dn = np.take_along_axis(d, near, axis=1)
+    cos = np.abs(np.einsum("nkc,nc->nk", bt[near], at)).astype(np.float32)
+    dmax = max(t for t, _ in THRESHOLDS)
+    assert (dn[:, -1] <= dmax).mean() > 0.3                  # many have over 32 candidates
+    for g, (dist, ang) in zip(got, THRESHOLDS):
+        want = np.any((dn <= dmax) & (dn <= dist) & (cos >= np.cos(np.radians(ang))), axis=1)
+        assert 0.05 < want.mean() < 0.95 and np.array_equal(g, want)
