@@ -1,0 +1,71 @@
+"""How deep the true hair lies inside the hull: ``python -m bench.seen_depth CAPTURE RESULT``.
+
+For the true hair of frame 0 of a capture with ground truth (and the hull of a result
+folder made from it: RESULT/stages/volume.npz), the quartiles and 90th percentile (mm) of
+two depths, over the hair two cameras see and over the hair they do not:
+- ld, the depth to the nearest hull surface (what `growth.depth_free` holds hairs to);
+- the ray depth, min over the cameras that image a point of (its camera depth - the depth
+  of the hull's front surface on its pixel): how far behind the surface those cameras see.
+Which depth would tell the hair the cameras see from the space a hull carved from one
+side leaves around it (docs/DECISIONS.md, "How deep the seen hair lies").
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def ray_depth(volume, points: np.ndarray, k: int) -> np.ndarray:
+    """Per point: min over the cameras imaging it of z - (hull front depth on its pixel), m;
+    inf where no camera images it."""
+    best = np.full(len(points), np.inf)
+    s = volume.depth_scale
+    for cam, dm in zip(volume.cameras, volume.depth_maps[k]):
+        uv, z = cam.project(points, return_depth=True)
+        inside = (z > 0) & cam.in_image(uv)
+        px = np.clip(np.floor((np.nan_to_num(uv) + 0.5) / s).astype(np.int64), 0,
+                     np.array(dm.shape[::-1]) - 1)
+        d = z - dm[px[:, 1], px[:, 0]]
+        best = np.minimum(best, np.where(inside & np.isfinite(d), d, np.inf))
+    return best
+
+
+def seen_depths(capture_path: Path, result: Path) -> dict:
+    """The percentiles (mm) of ld and ray depth over seen and unseen true hair of frame 0."""
+    from hairocl.accuracy import seen_by_masks, seen_by_views, views
+    from hairocl.capture import load_capture
+    from hairocl.volume import Volume
+    points = importlib.import_module("hairocl.evaluate")._points
+    cap = load_capture(capture_path)
+    with np.load(result / "stages" / "volume.npz") as z:
+        vol = Volume.from_arrays(dict(z), cap.cameras)
+    gt = cap.groundtruth()
+    if gt is None:
+        raise SystemExit(f"{capture_path}: no groundtruth/strands.npz")
+    pts = points(gt["positions"][:, 0].astype(np.float64))[0]
+    v = views(cap, pts)                     # every true point: the hair hides itself
+    seen = seen_by_views(cap, pts, 0, seen_by_masks(cap, pts, 0, v), in_view=v).sum(1) >= 2
+    ld, rd = vol.ld(pts, 0) * 1e3, ray_depth(vol, pts, 0) * 1e3
+    pct = lambda a: [round(float(x), 1) for x in np.percentile(a[np.isfinite(a)], [25, 50, 75, 90])] \
+        if np.isfinite(a).any() else None  # noqa: E731
+    return {"capture": str(capture_path), "seen_share": round(float(seen.mean()), 3),
+            "ld_seen_mm": pct(ld[seen]), "ld_unseen_mm": pct(ld[~seen]),
+            "ray_depth_seen_mm": pct(rd[seen]), "ray_depth_unseen_mm": pct(rd[~seen])}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m bench.seen_depth", description=__doc__.split("\n")[0])
+    ap.add_argument("capture", type=Path, help="a capture with groundtruth/ (and its masks)")
+    ap.add_argument("result", type=Path, help="a result folder of that capture (stages/volume.npz)")
+    a = ap.parse_args(argv)
+    print(json.dumps(seen_depths(a.capture, a.result)))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
