@@ -37,3 +37,26 @@ def test_observer_error_tells_good_maps_from_random(prepared):
     # the seen hair lies inside the hull, less deep than the grid is wide
     depth = good["seen_hull_depth_mm"]
     assert 0.0 < depth < 1e3 * p.volume.grid.voxel_size * max(p.volume.grid.shape), good
+
+
+def test_ray_depth_is_the_shallowest_view_behind_the_front():
+    """bench.seen_depth's ray depth on flat depth maps: per point, the least (z_j - front_j)
+    over the cameras that image it; inf where none does."""
+    from types import SimpleNamespace
+    from bench.seen_depth import ray_depth
+    from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
+    cams = build_rig(SynthSpec(cameras=3, width=67, height=45), EllipsoidHead())
+    fronts = [0.6, 0.7, 0.8]
+    vol = SimpleNamespace(cameras=cams, depth_scale=1,
+                          depth_maps=[[np.full((45, 67), f, np.float32) for f in fronts]])
+    rng = np.random.default_rng(2)
+    aim = np.mean([c.center + c.forward for c in cams], axis=0)   # 1 m in front of the rig
+    pts = aim + rng.normal(scale=0.05, size=(400, 3))
+    want = np.full(len(pts), np.inf)
+    for c, f in zip(cams, fronts):
+        uv, z = c.project(pts, return_depth=True)
+        want = np.where((z > 0) & c.in_image(uv), np.minimum(want, z - f), want)
+    got = ray_depth(vol, pts, 0)
+    assert np.isfinite(want).mean() > 0.5 and np.allclose(got, want, rtol=0, atol=1e-6)
+    assert not np.allclose(got, ray_depth(SimpleNamespace(**{**vars(vol), "depth_maps": [
+        [np.full((45, 67), f, np.float32) for f in fronts[::-1]]]}), pts, 0), atol=1e-3)
