@@ -52,11 +52,13 @@ def test_ray_depth_is_the_shallowest_view_behind_the_front():
     rng = np.random.default_rng(2)
     aim = np.mean([c.center + c.forward for c in cams], axis=0)   # 1 m in front of the rig
     pts = aim + rng.normal(scale=0.05, size=(400, 3))
+    pts[:20] = aim + rng.normal(scale=20.0, size=(20, 3))     # mostly out of every view
     want = np.full(len(pts), np.inf)
     for c, f in zip(cams, fronts):
         uv, z = c.project(pts, return_depth=True)
         want = np.where((z > 0) & c.in_image(uv), np.minimum(want, z - f), want)
     got = ray_depth(vol, pts, 0)
-    assert np.isfinite(want).mean() > 0.5 and np.allclose(got, want, rtol=0, atol=1e-6)
+    assert 0.5 < np.isfinite(want).mean() < 1 and np.array_equal(np.isinf(got), np.isinf(want))
+    assert np.allclose(got, want, rtol=0, atol=1e-6)
     assert not np.allclose(got, ray_depth(SimpleNamespace(**{**vars(vol), "depth_maps": [
         [np.full((45, 67), f, np.float32) for f in fronts[::-1]]]}), pts, 0), atol=1e-3)
