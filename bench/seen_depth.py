@@ -1,4 +1,5 @@
-"""How deep the true hair lies inside the hull: ``python -m bench.seen_depth CAPTURE RESULT``.
+"""How deep the true hair lies inside the hull, and where the hair a result misses lies:
+``python -m bench.seen_depth CAPTURE RESULT [--missed]``.
 
 For the true hair of frame 0 of a capture with ground truth (and the hull of a result
 folder made from it: RESULT/stages/volume.npz), the quartiles and 90th percentile (mm) of
@@ -8,6 +9,12 @@ two depths, over the hair two cameras see and over the hair they do not:
   of the hull's front surface on its pixel): how far behind the surface those cameras see.
 Which depth would tell the hair the cameras see from the space a hull carved from one
 side leaves around it (docs/DECISIONS.md, "How deep the seen hair lies").
+
+With --missed, the result's strands of frame 0 too: the seen true hair it recalls and the
+seen true hair it misses at (3 mm, 30 deg), and its own points that match true hair and
+that do not, each with the quartiles of ld, of lh (height above the scalp, mm) and of
+|tangent . scalp normal| (0: along the scalp, 1: standing off it), and the distance from a
+missed point to the nearest reconstructed point.
 """
 
 from __future__ import annotations
@@ -59,12 +66,57 @@ def seen_depths(capture_path: Path, result: Path) -> dict:
             "ray_depth_seen_mm": pct(rd[seen]), "ray_depth_unseen_mm": pct(rd[~seen])}
 
 
+def where_missed(capture_path: Path, result: Path) -> dict:
+    """Seen true hair recalled / missed and our points matched / unmatched, frame 0: the
+    quartiles of ld, lh (mm) and |t . grad lh|; each set's size."""
+    from scipy.spatial import cKDTree
+    from hairocl.accuracy import seen_by_masks, seen_by_views, views
+    from hairocl.capture import load_capture
+    from hairocl.strands import load_strands
+    from hairocl.volume import Volume
+    ev = importlib.import_module("hairocl.evaluate")
+    cap = load_capture(capture_path)
+    with np.load(result / "stages" / "volume.npz") as z:
+        vol = Volume.from_arrays(dict(z), cap.cameras)
+    s = load_strands(result)
+    gp, gt, _ = ev._points(cap.groundtruth()["positions"][:, 0].astype(np.float64))
+    v = views(cap, gp)
+    masks = seen_by_masks(cap, gp, 0, v)
+    seen = seen_by_views(cap, gp, 0, masks, in_view=v).sum(1) >= 2
+    rp, rt, _ = ev._points(s.positions[:, 0].astype(np.float64), s.point_count)
+    if len(rp) == 0:
+        raise SystemExit(f"{result}: no reconstructed points in frame 0")
+    i = ev.THRESHOLDS.index((3e-3, 30.0))
+    recalled = ev._matched(gp[seen], gt[seen], cKDTree(rp), rt)[i]
+    matched = ev._matched(rp, rt, cKDTree(gp), gt)[i]
+
+    def stats(p: np.ndarray, t: np.ndarray) -> dict:
+        n = vol.gradient("lh", p)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        q = lambda a, f: [round(float(x) * f, 2) for x in np.percentile(a, [25, 50, 75])]  # noqa: E731
+        return {"points": int(len(p)), "ld_mm": q(vol.ld(p, 0), 1e3), "lh_mm": q(vol.lh(p), 1e3),
+                "standing": q(np.abs(np.sum(n * t, axis=1)), 1)} if len(p) else {"points": 0}
+    S, T = gp[seen], gt[seen]
+    gap = cKDTree(rp).query(S[~recalled])[0] * 1e3 if (~recalled).any() else np.zeros(1)
+    return {"capture": str(capture_path), "result": str(result),
+            "recall": round(float(recalled.mean()), 3), "precision": round(float(matched.mean()), 3),
+            "seen_recalled": stats(S[recalled], T[recalled]),
+            "seen_missed": stats(S[~recalled], T[~recalled]),
+            "ours_matched": stats(rp[matched], rt[matched]),
+            "ours_unmatched": stats(rp[~matched], rt[~matched]),
+            "missed_gap_mm": [round(float(x), 1) for x in np.percentile(gap, [25, 50, 75])]}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m bench.seen_depth", description=__doc__.split("\n")[0])
     ap.add_argument("capture", type=Path, help="a capture with groundtruth/ (and its masks)")
     ap.add_argument("result", type=Path, help="a result folder of that capture (stages/volume.npz)")
+    ap.add_argument("--missed", action="store_true",
+                    help="also where the result's strands miss the seen hair (needs strands.npz)")
     a = ap.parse_args(argv)
     print(json.dumps(seen_depths(a.capture, a.result)))
+    if a.missed:
+        print(json.dumps(where_missed(a.capture, a.result)))
 
 
 if __name__ == "__main__":
