@@ -20,6 +20,7 @@ missed point to the nearest reconstructed point.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import json
 import sys
@@ -43,21 +44,33 @@ def ray_depth(volume, points: np.ndarray, k: int) -> np.ndarray:
     return best
 
 
-def seen_depths(capture_path: Path, result: Path) -> dict:
-    """The percentiles (mm) of ld and ray depth over seen and unseen true hair of frame 0."""
+@functools.lru_cache(maxsize=1)
+def _truth(capture_path: Path, result: Path):
+    """The capture, the result's hull, the true hair of frame 0 resampled (points, tangents)
+    and which of it two cameras see; once for seen_depths and where_missed."""
     from hairocl.accuracy import seen_by_masks, seen_by_views, views
     from hairocl.capture import load_capture
     from hairocl.volume import Volume
-    points = importlib.import_module("hairocl.evaluate")._points
     cap = load_capture(capture_path)
-    with np.load(result / "stages" / "volume.npz") as z:
-        vol = Volume.from_arrays(dict(z), cap.cameras)
     gt = cap.groundtruth()
     if gt is None:
         raise SystemExit(f"{capture_path}: no groundtruth/strands.npz")
-    pts = points(gt["positions"][:, 0].astype(np.float64))[0]
+    with np.load(result / "stages" / "volume.npz") as z:
+        vol = Volume.from_arrays(dict(z), cap.cameras)
+    pts, tan, _ = _evaluate()._points(gt["positions"][:, 0].astype(np.float64))
     v = views(cap, pts)                     # every true point: the hair hides itself
     seen = seen_by_views(cap, pts, 0, seen_by_masks(cap, pts, 0, v), in_view=v).sum(1) >= 2
+    return cap, vol, pts, tan, seen
+
+
+def _evaluate():
+    """hairocl.evaluate the module (the package's name is the function)."""
+    return importlib.import_module("hairocl.evaluate")
+
+
+def seen_depths(capture_path: Path, result: Path) -> dict:
+    """The percentiles (mm) of ld and ray depth over seen and unseen true hair of frame 0."""
+    _, vol, pts, _, seen = _truth(capture_path, result)
     ld, rd = vol.ld(pts, 0) * 1e3, ray_depth(vol, pts, 0) * 1e3
     pct = lambda a: [round(float(x), 1) for x in np.percentile(a[np.isfinite(a)], [25, 50, 75, 90])] \
         if np.isfinite(a).any() else None  # noqa: E731
@@ -70,19 +83,10 @@ def where_missed(capture_path: Path, result: Path) -> dict:
     """Seen true hair recalled / missed and our points matched / unmatched, frame 0: the
     quartiles of ld, lh (mm) and |t . grad lh|; each set's size."""
     from scipy.spatial import cKDTree
-    from hairocl.accuracy import seen_by_masks, seen_by_views, views
-    from hairocl.capture import load_capture
     from hairocl.strands import load_strands
-    from hairocl.volume import Volume
-    ev = importlib.import_module("hairocl.evaluate")
-    cap = load_capture(capture_path)
-    with np.load(result / "stages" / "volume.npz") as z:
-        vol = Volume.from_arrays(dict(z), cap.cameras)
+    ev = _evaluate()
+    _, vol, gp, gt, seen = _truth(capture_path, result)
     s = load_strands(result)
-    gp, gt, _ = ev._points(cap.groundtruth()["positions"][:, 0].astype(np.float64))
-    v = views(cap, gp)
-    masks = seen_by_masks(cap, gp, 0, v)
-    seen = seen_by_views(cap, gp, 0, masks, in_view=v).sum(1) >= 2
     rp, rt, _ = ev._points(s.positions[:, 0].astype(np.float64), s.point_count)
     if len(rp) == 0:
         raise SystemExit(f"{result}: no reconstructed points in frame 0")
