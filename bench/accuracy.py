@@ -142,16 +142,14 @@ def observer_error(capture, volume, theta: np.ndarray, conf: np.ndarray, config=
     to the true tangent, and the median depth |ld| of the seen true hair inside the hull
     (a one-sided rig's hull is much fatter than the hair; the deeper the hair lies in it,
     the less E_B and the stop rule hold a hair to it)."""
-    from hairocl.accuracy import seen_by_masks, seen_by_views, views
+    from hairocl.accuracy import seen_twice
     from hairocl.observe import Observer
     G = capture.groundtruth()["positions"][:, 0].astype(np.float64)
     t = np.diff(G, axis=1)
     n = np.linalg.norm(t, axis=-1)
     seg = np.isfinite(n) & (n > 0)
     pts, tan = G[:, :-1][seg], t[seg] / n[seg][:, None]
-    in_view = views(capture, pts)
-    in_masks = seen_by_masks(capture, pts, 0, in_view)   # all of the hair: it hides itself
-    seen = seen_by_views(capture, pts, 0, in_masks, in_view=in_view).sum(axis=1) >= 2
+    _, seen = seen_twice(capture, pts, 0)   # all of the hair: it hides itself
     pick = np.random.default_rng(seed).choice(len(pts), min(samples, len(pts)), replace=False)
     P, T = pts[pick], tan[pick]
     cfg = config.growth if config is not None else None

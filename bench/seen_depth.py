@@ -48,7 +48,7 @@ def ray_depth(volume, points: np.ndarray, k: int) -> np.ndarray:
 def _truth(capture_path: Path, result: Path):
     """The capture, the result's hull, the true hair of frame 0 resampled (points, tangents)
     and which of it two cameras see; once for seen_depths and where_missed."""
-    from hairocl.accuracy import seen_by_masks, seen_by_views, views
+    from hairocl.accuracy import seen_twice
     from hairocl.capture import load_capture
     from hairocl.volume import Volume
     cap = load_capture(capture_path)
@@ -58,8 +58,7 @@ def _truth(capture_path: Path, result: Path):
     with np.load(result / "stages" / "volume.npz") as z:
         vol = Volume.from_arrays(dict(z), cap.cameras)
     pts, tan, _ = _evaluate()._points(gt["positions"][:, 0].astype(np.float64))
-    v = views(cap, pts)                     # every true point: the hair hides itself
-    seen = seen_by_views(cap, pts, 0, seen_by_masks(cap, pts, 0, v), in_view=v).sum(1) >= 2
+    _, seen = seen_twice(cap, pts, 0)       # every true point: the hair hides itself
     return cap, vol, pts, tan, seen
 
 

@@ -117,6 +117,20 @@ def seen_by_views(capture: Capture, points: np.ndarray, k: int,
     return seen
 
 
+SEEN_BY = 2   # cameras: true hair counts as seen when this many see it (the recall's rule)
+
+
+def seen_twice(capture: Capture, points: np.ndarray, k: int,
+               cameras: int = SEEN_BY) -> tuple[np.ndarray, np.ndarray]:
+    """(masked, seen), bool [P] each: on the hair masks of at least `cameras` cameras, and
+    seen by that many (seen_by_views: not behind other hair). points: the whole true hair of
+    frame k, densely sampled, since the hair hides itself; seen is a subset of masked."""
+    in_view = views(capture, points)
+    in_masks = seen_by_masks(capture, points, k, in_view)
+    seen = seen_by_views(capture, points, k, in_masks, in_view=in_view)
+    return in_masks.sum(axis=1) >= cameras, seen.sum(axis=1) >= cameras
+
+
 def angle_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Undirected line-angle difference in degrees, in [0, 90]."""
     d = np.abs(a - b) % np.pi

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .accuracy import seen_by_masks, seen_by_views, views
+from .accuracy import seen_twice
 from .capture import Capture
 from .strands import Strands
 
@@ -119,11 +119,8 @@ def evaluate(strands: Strands, capture: Capture, frames=None, progress: bool = F
     for k in todo:
         rp, rt, _ = _points(strands.positions[:, k].astype(np.float64), strands.point_count)
         gp, gtan, _ = _points(G[:, k])
-        in_view = views(capture, gp)
-        in_masks = seen_by_masks(capture, gp, k, in_view)
-        masked = in_masks.sum(axis=1) >= 2
         # seen (not hidden by other hair) is a subset of masked: match the masked points once
-        seen = seen_by_views(capture, gp, k, in_masks, in_view=in_view).sum(axis=1) >= 2
+        masked, seen = seen_twice(capture, gp, k)
         seen = seen[masked]
         gtree, rtree = cKDTree(gp), cKDTree(rp) if len(rp) else None
         mp = _matched(rp, rt, gtree, gtan)
