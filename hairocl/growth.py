@@ -63,6 +63,7 @@ class SegmentStep:
                    "LEVELS": 1, "NF": self.frames, "DIST_PAPER": int(cfg.distance == "paper"),
                    "ALPHA1": float(cfg.alpha1), "ALPHA2": float(cfg.alpha2),
                    "ALPHA3": float(cfg.alpha3), "ALPHA4": float(cfg.alpha4),
+                   "ALPHA4H": float(cfg.alpha4 * cfg.scalp_weight),
                    "LS": float(cfg.segment_length), "R0": float(cfg.r0),
                    "RA1": float(cfg.a1), "RA2": float(cfg.a2), "RB1": float(cfg.b1),
                    "RB2": float(cfg.b2), "WMIN": float(cfg.w_min), "WSCALE": float(cfg.w_scale),

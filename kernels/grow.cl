@@ -181,14 +181,14 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
  *              (R0 theta / Ls)^4), segments l >= 2
  *   12   E_B^S sqrt(alpha4) max(0, (A2 - ld(P_k + Ls d_k)) / (A2 - A1)), or (DEPTH_TERM)
  *        E_B^D sqrt(alpha4) max(0, (ld - D1) / DR) where ld > D1 >= A2 (not in the paper)
- *   13   E_B^H sqrt(alpha4) max(0, (B2 - lh(P_k + Ls d_k)) / (B2 - B1))
+ *   13   E_B^H sqrt(alpha4 scalp_weight) max(0, (B2 - lh(P_k + Ls d_k)) / (B2 - B1))
  *   14-16 E_F  sqrt(alpha5) (R_k (X_{k-1} - X_k) - t_k) / Ls, X_k = P_k + Ls d_k, k >= 1, with
  *              frame k's flow rows (R_k, t_k) from grow_observe (FLOW_TERM; zero rows: unseen)
  * ------------------------------------------------------------------------------------ */
 #if defined(NF)
 #if !defined(DIST_PAPER) || !defined(ALPHA1) || !defined(ALPHA2) || !defined(ALPHA3) || \
-    !defined(ALPHA4) || !defined(LS) || !defined(R0) || !defined(RA1) || !defined(RA2) || \
-    !defined(RB1) || !defined(RB2) || !defined(WMIN) || !defined(WSCALE) || \
+    !defined(ALPHA4) || !defined(ALPHA4H) || !defined(LS) || !defined(R0) || !defined(RA1) || \
+    !defined(RA2) || !defined(RB1) || !defined(RB2) || !defined(WMIN) || !defined(WSCALE) || \
     !defined(MAXIT) || !defined(TOL) || !defined(LAMBDA0) || !defined(ALPHA5) || \
     !defined(FLOW_TERM) || !defined(DEPTH_TERM) || !defined(RD1) || !defined(RDR)
 #error "grow.cl's segment step needs the growth defines (see hairocl/growth.py)"
@@ -329,8 +329,9 @@ inline void linearize(const frame_in_t *in, const float3 *d, const float3 *e1, c
     const float4 fh = field_at(0, lhg, g, 0, x, 1.0f);
     const float th2 = ((float)RB2 - fh.w) / ((float)RB2 - (float)RB1);
     if (th2 > 0.0f) {
-        r[13] = cb * th2;
-        const float s = -cb * (float)LS / ((float)RB2 - (float)RB1);
+        const float ch = sqrt((float)ALPHA4H);   /* alpha4 * scalp_weight */
+        r[13] = ch * th2;
+        const float s = -ch * (float)LS / ((float)RB2 - (float)RB1);
         J[13][2] = s * dot(fh.xyz, a1); J[13][3] = s * dot(fh.xyz, a2);
     }
 #if FLOW_TERM

@@ -63,7 +63,7 @@ def residuals(d, P, prev, o, has_o, grown, segment, volume, cfg, frame_ids=None,
         r[12] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.a2 - ld) / (cfg.a2 - cfg.a1))
         if cfg.depth_free > 0 and ld > cfg.depth_free:   # E_B^D (ld > depth_free >= a2)
             r[12] = np.sqrt(cfg.alpha4) * (ld - cfg.depth_free) / cfg.depth_ramp
-        r[13] = np.sqrt(cfg.alpha4) * max(0.0, (cfg.b2 - lh) / (cfg.b2 - cfg.b1))
+        r[13] = np.sqrt(cfg.alpha4 * cfg.scalp_weight) * max(0.0, (cfg.b2 - lh) / (cfg.b2 - cfg.b1))
         if k > 0 and flow is not None and cfg.alpha5 > 0:
             # the tips' motion back a frame, in segment lengths, against frame k's planes
             D = ((P[k - 1] + Ls * d[k - 1]) - (P[k] + Ls * d[k])) / Ls

@@ -115,6 +115,30 @@ def test_energy_no_worse_than_scipy(runtime, F, alpha5, depth):
     assert np.allclose(np.linalg.norm(d, axis=-1), 1, atol=1e-5)
 
 
+def test_scalp_weight_scales_only_the_scalp_row(runtime):
+    """growth.scalp_weight multiplies E_B^H's weight (row 13) and nothing else, as in the
+    float64 reference. The random lh (0-6 mm) is lowered 3 mm so that most tips are in its
+    3 mm ramp."""
+    rng = np.random.default_rng(23)
+    F, H = 3, 40
+    vol = _fields(rng, F)
+    vol.lh_field = vol.lh_field - np.float32(3e-3)
+    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    d = prev + rng.normal(0, 0.2, prev.shape)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    cfg1, cfg2 = GrowthConfig(alpha4=4.0), GrowthConfig(alpha4=4.0, scalp_weight=0.3)
+    r1 = SegmentStep(vol, F, cfg1, runtime).linearize(P, prev, o, has_o, grown, segment, d)[0]
+    r2 = SegmentStep(vol, F, cfg2, runtime).linearize(P, prev, o, has_o, grown, segment, d)[0]
+    on = r1[:, :, 13] > 1e-3
+    assert on.sum() > 20
+    assert np.allclose(r2[:, :, 13], np.sqrt(0.3) * r1[:, :, 13], rtol=1e-5, atol=1e-7)
+    assert np.array_equal(np.delete(r1, 13, axis=2), np.delete(r2, 13, axis=2))
+    for i in range(0, H, 5):
+        want = residuals(d[i], P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol,
+                         cfg2).reshape(F, -1)[:, 13]
+        assert np.allclose(r2[i, :, 13], want, rtol=1e-3, atol=2e-3), i
+
+
 def test_depth_ramp_inside_the_surface_ramp_is_refused(runtime):
     """E_B^D and E_B^S share a residual row: a depth_free under a2 would overlap them."""
     vol = _fields(np.random.default_rng(0), 2)
