@@ -32,6 +32,8 @@ ROWS: dict[str, list[str]] = {
     "roots halved (count 5000)": ["roots.count=5000"],
     "alpha4=1 (the 2.5 mm reference's)": ["growth.alpha4=1"],
     "alpha4=10": ["growth.alpha4=10"],
+    "scalp_weight=1 (the paper's one E_B weight)": ["growth.scalp_weight=1"],
+    "E_B^H weight 10 (scalp_weight=3.333)": ["growth.scalp_weight=3.3333333"],
 }
 KEYS = ("precision@3mm,30deg", "recall@3mm,30deg", "f1@3mm,30deg", "precision@2mm,20deg",
         "angle_error_deg", "length_ratio", "drift_mm", "drift_still_mm", "drift_truth_mm",

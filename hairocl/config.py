@@ -195,9 +195,11 @@ class GrowthConfig:
     alpha3: float = _p(0.01, "1", "weight of E_C; starting value from a 2.5 mm run", lo=0.0)
     alpha4: float = _p(3.0, "1", "weight of E_B; 3 retuned at Ls = 0.8 mm (1 was the 2.5 mm "
                       "reference's): F1 0.50 -> 0.57, precision 0.70 -> 0.63 (docs/DECISIONS.md)", lo=0.0)
-    scalp_weight: float = _p(1.0, "1", "E_B^H's weight relative to E_B^S (alpha4 weights E_B^S, "
-                             "alpha4 * scalp_weight E_B^H; not in the paper, which has one "
-                             "weight for both): 1 is the paper's", lo=0.0)
+    scalp_weight: float = _p(5.0 / 3.0, "1", "E_B^H's weight relative to E_B^S: alpha4 weights "
+                             "E_B^S, alpha4 * scalp_weight (5 by default) E_B^H (the paper has "
+                             "one weight, scalp_weight = 1); E_B^H's lift off the scalp raised F1 "
+                             "on 12 of 16 quick-set runs and both presets, E_B^S's weight moved "
+                             "none of them (docs/DECISIONS.md)", lo=0.0)
     w_min: float = _p(0.1, "1", "W(l) = w_min + (1 - w_min) exp(-s / w_scale)", lo=0.0, hi=1.0)
     w_scale: float = _p(50e-3, "m", "length scale of W(l); s is the length grown so far", gt=0.0)
     a1: float = _p(0.0, "m", "E_B^S ramp: zero penalty for ld >= a2, full at ld = a1", lo=0.0)

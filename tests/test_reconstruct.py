@@ -48,16 +48,18 @@ def test_strands_keep_the_contract(result, tmp_path):
 def test_default_reconstruction_is_accurate(small_capture_dir):
     """Issue 5's floor on the small preset (3,000 strands, 5 views, 240x180, 4 frames), with
     every parameter at its default: the issue asked for precision at (3 mm, 30 deg) >= 0.6
-    and a median length within 30% of the truth's, and to raise them when we could;
-    precision, recall and F1 are held about 0.035 under what the defaults reach (measured
-    P 0.69, R 0.58, F1 0.63, length 0.82, jitter 0.80 mm against 0.69 true)."""
+    and a median length within 30% of the truth's, and to raise them when we could.
+    Measured at the defaults of the sixth stop of 2026-12-16 (E_B^H's weight 5): P 0.779,
+    R 0.759, F1 0.769, length 1.11, jitter 0.48 mm against 0.69 true; precision, recall
+    and F1 are held about 0.05 under that. The defaults before it (E_B^H at 3: P 0.841,
+    R 0.623, F1 0.716) fail the recall floor."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
-    assert m["precision@3mm,30deg"] >= 0.65, m
+    assert m["precision@3mm,30deg"] >= 0.73, m
     assert 0.7 <= m["length_ratio"] <= 1.3, m
-    assert m["recall@3mm,30deg"] >= 0.55, m
-    assert m["f1@3mm,30deg"] >= 0.6, m
+    assert m["recall@3mm,30deg"] >= 0.71, m
+    assert m["f1@3mm,30deg"] >= 0.72, m
     assert m["jitter_mm"] <= 3 * m["jitter_truth_mm"], m
 
 
