@@ -205,7 +205,9 @@ class GrowthConfig:
     a1: float = _p(0.0, "m", "E_B^S ramp: zero penalty for ld >= a2, full at ld = a1", lo=0.0)
     a2: float = _p(3e-3, "m", "E_B^S ramp start", gt=0.0)
     b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1", lo=0.0)
-    b2: float = _p(3e-3, "m", "E_B^H ramp start", gt=0.0)
+    b2: float = _p(1.5e-3, "m", "E_B^H ramp start (ALGORITHM.md: 3 mm); 1.5 mm at E_B^H's "
+                               "weight 5 raised F1 on 14 of 16 quick-set runs (docs/DECISIONS.md)",
+                   gt=0.0)
     depth_free: float = _p(0.0, "m", "E_B^D (not in the paper): tips deeper than this inside "
                                      "the hull are pushed out towards the seen layer; 0 (the "
                                      "default) turns it off: it lifts fibermesh's hair but "

@@ -23,7 +23,7 @@ from hairocl.segment import segment
 
 DEVSET = Path(os.environ.get("HAIROCL_DEVSET", Path(__file__).resolve().parents[2] / "shared" / "devset"))
 RUBY = DEVSET / "ruby"
-# E_B^H's weight 5 (sixth stop of 2026-12-16): F1 0.562, length 0.38 (0.592, 0.42 at 3)
+# E_B^H's weight 5 over 1.5 mm (sixth stop of 2026-12-16): F1 0.576, length 0.39 (0.592, 0.42 before)
 F1_FLOOR = 0.45        # measured 0.574; the old defaults 0.000
 LENGTH_FLOOR = 0.3     # measured 0.40; the old defaults 0.02
 IOU_FLOOR = 0.70       # measured 0.78 (frame 0); the HSV rule alone 0.52

@@ -126,7 +126,7 @@ def test_scalp_weight_scales_only_the_scalp_row(runtime):
     P, prev, o, has_o, grown, segment = _problem(rng, H, F)
     d = prev + rng.normal(0, 0.2, prev.shape)
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    cfg1, cfg2 = GrowthConfig(alpha4=4.0), GrowthConfig(alpha4=4.0, scalp_weight=0.3)
+    cfg1, cfg2 = (GrowthConfig(alpha4=4.0, b2=3e-3, scalp_weight=w) for w in (1.0, 0.3))
     r1 = SegmentStep(vol, F, cfg1, runtime).linearize(P, prev, o, has_o, grown, segment, d)[0]
     r2 = SegmentStep(vol, F, cfg2, runtime).linearize(P, prev, o, has_o, grown, segment, d)[0]
     on = r1[:, :, 13] > 1e-3

@@ -49,10 +49,10 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     """Issue 5's floor on the small preset (3,000 strands, 5 views, 240x180, 4 frames), with
     every parameter at its default: the issue asked for precision at (3 mm, 30 deg) >= 0.6
     and a median length within 30% of the truth's, and to raise them when we could.
-    Measured at the defaults of the sixth stop of 2026-12-16 (E_B^H's weight 5): P 0.779,
-    R 0.759, F1 0.769, length 1.11, jitter 0.48 mm against 0.69 true; precision, recall
-    and F1 are held about 0.05 under that. The defaults before it (E_B^H at 3: P 0.841,
-    R 0.623, F1 0.716) fail the recall floor."""
+    Measured at the defaults of the sixth stop of 2026-12-16 (E_B^H's weight 5, its ramp
+    1.5 mm): P 0.770, R 0.772, F1 0.771, length 1.11, jitter 0.48 mm against 0.69 true;
+    precision, recall and F1 are held about 0.05 under that. The defaults before it
+    (E_B^H at 3 over 3 mm: P 0.841, R 0.623, F1 0.716) fail the recall floor."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
