@@ -20,6 +20,11 @@ def test_paper_defaults():
     # directions over the whole sphere: 10,000 give 3,414 roots on the paper rig, nearer the
     # paper's 5,000 grown fibres than 5,000 directions (1,689 roots) were
     assert c.roots.count == 10000
+    # E_B's ramps weighed apart (docs/DECISIONS.md "E_B^H weighed apart from E_B^S"): the
+    # paper has one weight; the scalp ramp's is 5 and 1.5 mm wide, the hull ramp's stays 3
+    assert c.growth.alpha4 == pytest.approx(3.0) and c.growth.a2 == pytest.approx(3e-3)
+    assert c.growth.alpha4 * c.growth.scalp_weight == pytest.approx(5.0)
+    assert c.growth.b2 == pytest.approx(1.5e-3)
 
 
 def test_toml_round_trip(tmp_path):
