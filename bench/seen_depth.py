@@ -46,8 +46,8 @@ def ray_depth(volume, points: np.ndarray, k: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=1)
 def _truth(capture_path: Path, result: Path):
-    """The capture, the result's hull, the true hair of frame 0 resampled (points, tangents)
-    and which of it two cameras see; once for seen_depths and where_missed."""
+    """The result's hull, the true hair of frame 0 resampled (points, tangents) and which of
+    it two cameras see; once for seen_depths and where_missed."""
     from hairocl.accuracy import seen_twice
     from hairocl.capture import load_capture
     from hairocl.volume import Volume
@@ -59,7 +59,7 @@ def _truth(capture_path: Path, result: Path):
         vol = Volume.from_arrays(dict(z), cap.cameras)
     pts, tan, _ = _evaluate()._points(gt["positions"][:, 0].astype(np.float64))
     _, seen = seen_twice(cap, pts, 0)       # every true point: the hair hides itself
-    return cap, vol, pts, tan, seen
+    return vol, pts, tan, seen
 
 
 def _evaluate():
@@ -69,7 +69,7 @@ def _evaluate():
 
 def seen_depths(capture_path: Path, result: Path) -> dict:
     """The percentiles (mm) of ld and ray depth over seen and unseen true hair of frame 0."""
-    _, vol, pts, _, seen = _truth(capture_path, result)
+    vol, pts, _, seen = _truth(capture_path, result)
     ld, rd = vol.ld(pts, 0) * 1e3, ray_depth(vol, pts, 0) * 1e3
     pct = lambda a: [round(float(x), 1) for x in np.percentile(a[np.isfinite(a)], [25, 50, 75, 90])] \
         if np.isfinite(a).any() else None  # noqa: E731
@@ -84,13 +84,14 @@ def where_missed(capture_path: Path, result: Path) -> dict:
     from scipy.spatial import cKDTree
     from hairocl.strands import load_strands
     ev = _evaluate()
-    _, vol, gp, gt, seen = _truth(capture_path, result)
+    vol, gp, gt, seen = _truth(capture_path, result)
     s = load_strands(result)
     rp, rt, _ = ev._points(s.positions[:, 0].astype(np.float64), s.point_count)
     if len(rp) == 0:
         raise SystemExit(f"{result}: no reconstructed points in frame 0")
     i = ev.THRESHOLDS.index((3e-3, 30.0))
-    recalled = ev._matched(gp[seen], gt[seen], cKDTree(rp), rt)[i]
+    rtree = cKDTree(rp)
+    recalled = ev._matched(gp[seen], gt[seen], rtree, rt)[i]
     matched = ev._matched(rp, rt, cKDTree(gp), gt)[i]
 
     def stats(p: np.ndarray, t: np.ndarray) -> dict:
@@ -100,7 +101,7 @@ def where_missed(capture_path: Path, result: Path) -> dict:
         return {"points": int(len(p)), "ld_mm": q(vol.ld(p, 0), 1e3), "lh_mm": q(vol.lh(p), 1e3),
                 "standing": q(np.abs(np.sum(n * t, axis=1)), 1)} if len(p) else {"points": 0}
     S, T = gp[seen], gt[seen]
-    gap = cKDTree(rp).query(S[~recalled])[0] * 1e3 if (~recalled).any() else np.zeros(1)
+    gap = rtree.query(S[~recalled])[0] * 1e3 if (~recalled).any() else np.zeros(1)
     return {"capture": str(capture_path), "result": str(result),
             "recall": round(float(recalled.mean()), 3), "precision": round(float(matched.mean()), 3),
             "seen_recalled": stats(S[recalled], T[recalled]),
