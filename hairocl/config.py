@@ -219,6 +219,11 @@ class GrowthConfig:
                                       "camera's flow constrains are held this weakly still", gt=0.0)
     flow_preset: str = _p("medium", "-", "OpenCV DIS optical flow preset: ultrafast, fast, medium", choices=("ultrafast", "fast", "medium"))
     degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this", lo=0.0, hi=1.0)
+    tangent_prior: float = _p(0.1, "1", "mu of Eq. 2's prior that hair runs along the hull's "
+                              "surface (not in the paper; 0: off): o is the smallest eigenvector of "
+                              "M / tr M + mu n n^T, n the hull's normal at the tip. Cameras on one "
+                              "side hold a line's depth loosely; 0.1 measured best over the quick set "
+                              "and presets (docs/DECISIONS.md, 'A prior on Eq. 2')", lo=0.0, hi=10.0)
     stop: str = _p("paper", "-", "'paper' (default: any frame out, the paper's rule) or 'band' "
                    "(ALGORITHM.md's: a share of frames or a depth out); with the unobserved "
                    "stop and alpha4 = 3 the paper's rule measured better (docs/DECISIONS.md)", choices=("paper", "band"))

@@ -80,6 +80,8 @@ class Observer:
         rt = self.rt
         defines = {"NCAM": C, "VIS_T": VIS_TYPES[volume.vis_bits.dtype],
                    "DEGENERACY": float(cfg.degeneracy), "LEVELS": self.levels}
+        if cfg.tangent_prior > 0:
+            defines["TANGENT_PRIOR"] = float(cfg.tangent_prior)
         self.has_flow = flow is not None
         if self.has_flow:
             if flow.shape != (F, C, H, W, 2):

@@ -10,6 +10,10 @@
  * length of the averaged doubled-angle vector. o is the eigenvector of
  * M = sum_j w_j n_j n_j^T with the smallest eigenvalue, empty with fewer than two cameras
  * or when (l1 - l0) / tr M < DEGENERACY; its sign agrees with the previous direction.
+ * With TANGENT_PRIOR mu (growth.tangent_prior; not in the paper), the eigen-solve (and the
+ * degeneracy test) is of M / tr M + mu n n^T, n the unit gradient of ld at P (the hull's
+ * normal there; skipped where |grad ld| < 1/4, on the hull's medial axis): cameras on one
+ * side hold the line's depth loosely, and the prior keeps it along the hull's surface.
  *
  * With FLOW (frames f >= 1), the same cameras also give the normal-flow constraint of the
  * position term E_F (ALGORITHM-style notes in docs/DECISIONS.md): camera j's backward
@@ -24,6 +28,12 @@
 #endif
 #ifndef FLOW
 #define FLOW 0
+#endif
+#ifndef TANGENT_PRIOR
+#define TANGENT_PRIOR 0.0f
+#define TANGENT_PRIOR_ON 0
+#else
+#define TANGENT_PRIOR_ON 1
 #endif
 #if FLOW && (!defined(FLOW_W) || !defined(FLOW_H) || !defined(FLOW_RIDGE))
 #error "grow.cl's flow rows need -D FLOW_W, FLOW_H, FLOW_RIDGE"
@@ -135,8 +145,26 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
     const float tr = m00 + m11 + m22;
     if (used >= 2 && tr > 0.0f) {
         const float s = 1.0f / tr;  /* scale-free: the eigen-solve works on M / tr M */
+        float a00 = m00 * s, a01 = m01 * s, a02 = m02 * s, a11 = m11 * s, a12 = m12 * s,
+              a22 = m22 * s;
+#if TANGENT_PRIOR_ON
+        {   /* the hair runs along the hull's surface: + mu n n^T, n = grad ld at P */
+            const float h = 0.5f * g.voxel;
+            const float3 gr = (float3)(
+                ld_at(ld, g, f, P + (float3)(h, 0.0f, 0.0f)) - ld_at(ld, g, f, P - (float3)(h, 0.0f, 0.0f)),
+                ld_at(ld, g, f, P + (float3)(0.0f, h, 0.0f)) - ld_at(ld, g, f, P - (float3)(0.0f, h, 0.0f)),
+                ld_at(ld, g, f, P + (float3)(0.0f, 0.0f, h)) - ld_at(ld, g, f, P - (float3)(0.0f, 0.0f, h)));
+            const float gl = length(gr);
+            if (gl > 0.5f * h) {   /* |grad ld| near 1 off the medial axis */
+                const float3 nn = gr / gl;
+                const float mu = (float)TANGENT_PRIOR;
+                a00 += mu * nn.x * nn.x; a01 += mu * nn.x * nn.y; a02 += mu * nn.x * nn.z;
+                a11 += mu * nn.y * nn.y; a12 += mu * nn.y * nn.z; a22 += mu * nn.z * nn.z;
+            }
+        }
+#endif
         float3 lam;
-        float3 o = sym3_smallest(m00 * s, m01 * s, m02 * s, m11 * s, m12 * s, m22 * s, &lam);
+        float3 o = sym3_smallest(a00, a01, a02, a11, a12, a22, &lam);
         if (lam.y - lam.x >= (float)DEGENERACY) {
             if (dot(o, previous[i].xyz) < 0.0f) o = -o;
             result = (float4)(o, (float)used);

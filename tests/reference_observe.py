@@ -46,8 +46,19 @@ def seeing_cameras(volume, pyramids, cams, P, frame):
             yield j, c, uv, w, 0.5 * np.arctan2(a[1], a[0])
 
 
-def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
-    """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels."""
+def hull_normal(volume, P, frame):
+    """(n, |grad ld|): the unit gradient of ld at P by central differences half a voxel
+    either side, and its length (about 1 off the hull's medial axis, near 0 on it)."""
+    h = 0.5 * volume.grid.voxel_size
+    g = np.array([volume.ld((P + h * e)[None], frame)[0] - volume.ld((P - h * e)[None], frame)[0]
+                  for e in np.eye(3)], np.float64)
+    gl = np.linalg.norm(g)
+    return (g / gl if gl > 0 else g), gl / (2 * h)
+
+
+def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangent_prior=0.0):
+    """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels.
+    tangent_prior mu adds mu n n^T (n: hull_normal, where |grad ld| > 1/4) to M / tr M."""
     M = np.zeros((3, 3))
     used = 0
     for _, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame):
@@ -56,7 +67,12 @@ def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy):
         used += 1
     if used < 2 or np.trace(M) <= 0:
         return None, used, 0.0
-    lam, vec = np.linalg.eigh(M / np.trace(M))
+    A = M / np.trace(M)
+    if tangent_prior > 0:
+        n, grad = hull_normal(volume, P, frame)
+        if grad > 0.25:
+            A = A + tangent_prior * np.outer(n, n)
+    lam, vec = np.linalg.eigh(A)
     gap = lam[1] - lam[0]
     if gap < degeneracy:
         return None, used, gap

@@ -25,6 +25,9 @@ def test_paper_defaults():
     assert c.growth.alpha4 == pytest.approx(3.0) and c.growth.a2 == pytest.approx(3e-3)
     assert c.growth.alpha4 * c.growth.scalp_weight == pytest.approx(5.0)
     assert c.growth.b2 == pytest.approx(1.5e-3)
+    # Eq. 2 with a prior that hair runs along the hull (docs/DECISIONS.md "A prior on Eq. 2"):
+    # 0 is the paper's observer
+    assert c.growth.tangent_prior == pytest.approx(0.1)
 
 
 def test_toml_round_trip(tmp_path):

@@ -24,8 +24,9 @@ from hairocl.segment import segment
 DEVSET = Path(os.environ.get("HAIROCL_DEVSET", Path(__file__).resolve().parents[2] / "shared" / "devset"))
 RUBY = DEVSET / "ruby"
 # E_B^H's weight 5 over 1.5 mm (sixth stop of 2026-12-16): F1 0.576, length 0.39 (0.592, 0.42 before)
-F1_FLOOR = 0.45        # measured 0.574; the old defaults 0.000
-LENGTH_FLOOR = 0.3     # measured 0.40; the old defaults 0.02
+# Eq. 2's tangent prior 0.1 (first stop of 2026-12-17): F1 0.603, length 0.52
+F1_FLOOR = 0.5         # measured 0.603; the old defaults 0.000
+LENGTH_FLOOR = 0.42    # measured 0.52; without the tangent prior 0.39; the old defaults 0.02
 IOU_FLOOR = 0.70       # measured 0.78 (frame 0); the HSV rule alone 0.52
 
 

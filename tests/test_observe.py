@@ -8,7 +8,7 @@ from hairocl.config import GrowthConfig
 from hairocl.observe import Observer, pyramid_cells
 from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
 from hairocl.volume import Grid, Volume
-from reference_observe import flow_reference, observe_reference
+from reference_observe import flow_reference, hull_normal, observe_reference
 
 ANGLE_TOL_DEG = 0.1      # issue 5
 GAP_MARGIN = 2e-3        # sets this close to the degeneracy threshold may go either way
@@ -70,8 +70,10 @@ def test_observed_orientation_matches_reference(runtime):
         pyr = _pyramids(theta, conf)
         checked = empties = 0
         for i in range(n):
+            if abs(hull_normal(vol, P[i], fr[i])[1] - 0.25) < 0.05:   # the prior's on/off edge
+                continue
             ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                                   cfg.degeneracy)
+                                                   cfg.degeneracy, cfg.tangent_prior)
             if abs(gap - cfg.degeneracy) < GAP_MARGIN:
                 continue
             if ref is None:
@@ -83,6 +85,65 @@ def test_observed_orientation_matches_reference(runtime):
             assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
             checked += 1
         assert checked > 100 and empties > 20, (checked, empties)
+
+
+def test_tangent_prior_matches_reference(runtime):
+    """growth.tangent_prior: M / tr M + mu n n^T on the device as in the reference, and it
+    moves o (against the prior's absence) wherever the hull's normal is defined."""
+    mu = 0.3
+    cfg = GrowthConfig(tangent_prior=mu)
+    for seed, n_cams, frames in [(11, 6, 2), (12, 4, 1)]:
+        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+        obs = Observer(vol, theta, conf, cfg, runtime)
+        n = 300
+        lo = vol.grid.origin + vol.grid.voxel_size
+        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
+        P = rng.uniform(lo, hi, (n, 3))
+        fr = rng.integers(0, frames, n)
+        prev = rng.normal(size=(n, 3))
+        o, used = obs(P, fr, prev)
+        pyr = _pyramids(theta, conf)
+        checked = moved = 0
+        for i in range(n):
+            _, grad = hull_normal(vol, P[i], fr[i])
+            if abs(grad - 0.25) < 0.05:     # the prior's on/off edge: either way is right
+                continue
+            ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                                   cfg.degeneracy, mu)
+            if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
+                continue
+            assert used[i] == ref_used
+            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
+            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+            plain, _, g0 = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                             cfg.degeneracy)
+            if plain is not None and grad > 0.3:
+                moved += np.degrees(np.arccos(np.clip(abs(plain @ ref), -1, 1))) > 1.0
+            checked += 1
+        assert checked > 80 and moved > 20, (checked, moved)
+
+
+def test_tangent_prior_keeps_o_along_the_hull(runtime):
+    """Maps that put the line 30 deg out of the hull's tangent plane: with a strong prior,
+    o comes back towards the plane (ld varies along x here, so n is x)."""
+    rng, cams, vol, theta, conf = _problem(7, 4, 1)
+    P = vol.grid.centres(np.array([[6, 7, 5]]))[0]
+    n, grad = hull_normal(vol, P, 0)
+    assert grad > 0.5 and abs(abs(n[0]) - 1) < 1e-3
+    true = np.array([0.0, 0.6, 0.8])          # in the tangent plane
+    noisy = np.array([0.5, 0.6, 0.8])         # what the maps say: tilted out of it
+    noisy /= np.linalg.norm(noisy)
+    for j, c in enumerate(cams):
+        a, b = c.project(np.stack([P - 1e-3 * noisy, P + 1e-3 * noisy]))
+        theta[0, j] = np.mod(np.arctan2(b[1] - a[1], b[0] - a[0]), np.pi)
+        conf[0, j] = 1.0
+    vol.vis_bits[:] = 0b0011
+    off = lambda o: np.degrees(np.arcsin(min(1.0, abs(o @ n))))  # noqa: E731
+    plain, _ = Observer(vol, theta, conf, GrowthConfig(tangent_prior=0.0), runtime)(
+        P[None], np.zeros(1, int), true[None])
+    prior, _ = Observer(vol, theta, conf, GrowthConfig(tangent_prior=1.0), runtime)(
+        P[None], np.zeros(1, int), true[None])
+    assert off(plain[0]) > 20 and off(prior[0]) < 0.5 * off(plain[0]), (off(plain[0]), off(prior[0]))
 
 
 def test_one_camera_gives_empty(runtime):
@@ -105,7 +166,7 @@ def test_two_cameras_on_a_known_line(runtime):
         theta[0, j] = np.mod(np.arctan2(b[1] - a[1], b[0] - a[0]), np.pi)
         conf[0, j] = 1.0
     vol.vis_bits[:] = 0b0011  # cameras 90 deg apart (opposite ones share a plane)
-    obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
+    obs = Observer(vol, theta, conf, GrowthConfig(tangent_prior=0.0), runtime)  # Eq. 2 alone
     o, used = obs(P[None], np.zeros(1, int), -true[None])
     assert used[0] == 2
     assert np.degrees(np.arccos(np.clip(-o[0] @ true, -1, 1))) < 0.2
@@ -122,9 +183,19 @@ def test_opposite_cameras_are_degenerate(runtime):
         theta[0, j] = np.mod(np.arctan2(b[1] - a[1], b[0] - a[0]), np.pi)
     vol.vis_bits[:] = 0b0101  # cameras 0 and 2 of a four-camera ring
     conf[:] = 1.0
-    obs = Observer(vol, theta, conf, GrowthConfig(), runtime)
+    obs = Observer(vol, theta, conf, GrowthConfig(tangent_prior=0.0), runtime)  # Eq. 2 alone
     o, used = obs(P[None], np.zeros(1, int), np.array([[0, 0, 1.0]]))
     assert used[0] == 0
+    # with the tangent prior, the pair's (nearly) one plane and the hull's tangent plane
+    # meet in a line, and that is o: the prior decides what the cameras cannot
+    n, grad = hull_normal(vol, P, 0)
+    assert grad > 0.5
+    o, used = Observer(vol, theta, conf, GrowthConfig(tangent_prior=0.1), runtime)(
+        P[None], np.zeros(1, int), np.array([[0, 0, 1.0]]))
+    plane = np.cross(line, P - cams[0].center)
+    plane /= np.linalg.norm(plane)
+    assert used[0] == 2
+    assert abs(o[0] @ plane) < 0.05 and abs(o[0] @ n) < 0.05, (o[0] @ plane, o[0] @ n)  # 3 deg
 
 
 def _smooth_flow(rng, frames, n_cams, H=72, W=96):

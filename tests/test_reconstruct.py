@@ -49,17 +49,20 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     """Issue 5's floor on the small preset (3,000 strands, 5 views, 240x180, 4 frames), with
     every parameter at its default: the issue asked for precision at (3 mm, 30 deg) >= 0.6
     and a median length within 30% of the truth's, and to raise them when we could.
-    Measured at the defaults of the sixth stop of 2026-12-16 (E_B^H's weight 5, its ramp
-    1.5 mm): P 0.770, R 0.772, F1 0.771, length 1.11, jitter 0.48 mm against 0.69 true;
-    precision, recall and F1 are held about 0.05 under that. The defaults before it
-    (E_B^H at 3 over 3 mm: P 0.841, R 0.623, F1 0.716) fail the recall floor."""
+    Measured at the defaults of the first stop of 2026-12-17 (Eq. 2's tangent prior 0.1):
+    P 0.697, R 0.847, F1 0.765, length 1.15, jitter 0.45 mm against 0.69 true; precision,
+    recall and F1 are held 0.035-0.05 under that. The prior trades precision for recall
+    here (before it: P 0.770, R 0.772, F1 0.771), so the precision floor moved down from
+    0.73 and the recall floor up from 0.71 (F1's from 0.72): the defaults before it fail the
+    recall floor, and the quick set's grooms gained 0.02-0.07 (docs/DECISIONS.md, "A prior
+    on Eq. 2")."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
-    assert m["precision@3mm,30deg"] >= 0.73, m
+    assert m["precision@3mm,30deg"] >= 0.66, m
     assert 0.7 <= m["length_ratio"] <= 1.3, m
-    assert m["recall@3mm,30deg"] >= 0.71, m
-    assert m["f1@3mm,30deg"] >= 0.72, m
+    assert m["recall@3mm,30deg"] >= 0.80, m
+    assert m["f1@3mm,30deg"] >= 0.73, m
     assert m["jitter_mm"] <= 3 * m["jitter_truth_mm"], m
 
 
