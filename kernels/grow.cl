@@ -155,7 +155,7 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
                 ld_at(ld, g, f, P + (float3)(0.0f, h, 0.0f)) - ld_at(ld, g, f, P - (float3)(0.0f, h, 0.0f)),
                 ld_at(ld, g, f, P + (float3)(0.0f, 0.0f, h)) - ld_at(ld, g, f, P - (float3)(0.0f, 0.0f, h)));
             const float gl = length(gr);
-            if (gl > 0.5f * h) {   /* |grad ld| near 1 off the medial axis */
+            if (gl > 0.5f * h) {   /* |grad ld| = gl / 2h > 1/4: off the medial axis */
                 const float3 nn = gr / gl;
                 const float mu = (float)TANGENT_PRIOR;
                 a00 += mu * nn.x * nn.x; a01 += mu * nn.x * nn.y; a02 += mu * nn.x * nn.z;
