@@ -55,19 +55,24 @@ def _pyramids(theta, conf):
     return out
 
 
+def _observe_random(rng, vol, theta, conf, cfg, runtime, n):
+    """n random tips inside the grid (frames, previous directions) observed on the device,
+    with the pyramids the reference reads."""
+    lo = vol.grid.origin + vol.grid.voxel_size
+    hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
+    P = rng.uniform(lo, hi, (n, 3))
+    fr = rng.integers(0, theta.shape[0], n)
+    prev = rng.normal(size=(n, 3))
+    o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev)
+    return P, fr, prev, o, used, _pyramids(theta, conf)
+
+
 def test_observed_orientation_matches_reference(runtime):
     cfg = GrowthConfig()
     for seed, n_cams, frames in [(1, 6, 2), (2, 9, 1), (3, 4, 3)]:
         rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
-        obs = Observer(vol, theta, conf, cfg, runtime)
         n = 400
-        lo = vol.grid.origin + vol.grid.voxel_size
-        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
-        P = rng.uniform(lo, hi, (n, 3))
-        fr = rng.integers(0, frames, n)
-        prev = rng.normal(size=(n, 3))
-        o, used = obs(P, fr, prev)
-        pyr = _pyramids(theta, conf)
+        P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, n)
         checked = empties = 0
         for i in range(n):
             if abs(hull_normal(vol, P[i], fr[i])[1] - 0.25) < 0.05:   # the prior's on/off edge
@@ -94,15 +99,8 @@ def test_tangent_prior_matches_reference(runtime):
     cfg = GrowthConfig(tangent_prior=mu)
     for seed, n_cams, frames in [(11, 6, 2), (12, 4, 1)]:
         rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
-        obs = Observer(vol, theta, conf, cfg, runtime)
         n = 300
-        lo = vol.grid.origin + vol.grid.voxel_size
-        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
-        P = rng.uniform(lo, hi, (n, 3))
-        fr = rng.integers(0, frames, n)
-        prev = rng.normal(size=(n, 3))
-        o, used = obs(P, fr, prev)
-        pyr = _pyramids(theta, conf)
+        P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, n)
         checked = moved = 0
         for i in range(n):
             _, grad = hull_normal(vol, P[i], fr[i])
