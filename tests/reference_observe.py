@@ -47,13 +47,12 @@ def seeing_cameras(volume, pyramids, cams, P, frame):
 
 
 def hull_normal(volume, P, frame):
-    """(n, |grad ld|): the unit gradient of ld at P by central differences half a voxel
-    either side, and its length (about 1 off the hull's medial axis, near 0 on it)."""
-    h = 0.5 * volume.grid.voxel_size
-    g = np.array([volume.ld((P + h * e)[None], frame)[0] - volume.ld((P - h * e)[None], frame)[0]
-                  for e in np.eye(3)], np.float64)
+    """(n, |grad ld|): the unit gradient of ld at P (Volume.gradient: central differences
+    half a voxel either side, as the kernel takes them) and its length (about 1 off the
+    hull's medial axis, near 0 on it)."""
+    g = np.asarray(volume.gradient("ld", P[None], frame)[0], np.float64)
     gl = np.linalg.norm(g)
-    return (g / gl if gl > 0 else g), gl / (2 * h)
+    return (g / gl if gl > 0 else g), gl
 
 
 def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangent_prior=0.0):
