@@ -50,12 +50,14 @@ def bench_orientation(size: str, device) -> list[dict]:
                for group in bank.banks]          # per scale: one bank, or a quadrature pair
 
     def peer():  # the same bank with cv2.filter2D: K angles x scales, argmax, better scale
-        for im in imgs:
+        for im in imgs:       # (orientation.scales = "sum": the scales' curves added first)
             best_peak = best_arg = None
-            for group in kernels:
-                F = np.sqrt(sum(np.stack([cv2.filter2D(im, -1, k,
-                                                       borderType=cv2.BORDER_REPLICATE) ** 2
-                                          for k in ks]) for ks in group))
+            curves = [np.sqrt(sum(np.stack([cv2.filter2D(im, -1, k,
+                                                         borderType=cv2.BORDER_REPLICATE) ** 2
+                                            for k in ks]) for ks in group)) for group in kernels]
+            if cfg.scales == "sum":
+                curves = [sum(curves)]
+            for F in curves:
                 arg, peak = F.argmax(0), F.max(0) - F.min(0)
                 if best_peak is None:
                     best_peak, best_arg = peak, arg
@@ -64,17 +66,26 @@ def bench_orientation(size: str, device) -> list[dict]:
                     best_arg = np.where(win, arg, best_arg)
                     best_peak = np.where(win, peak, best_peak)
     t_peer, _ = timed(peer, repeats=1, warmup=0)
-    taps = sum(len(g[0].taps) for g in bank.banks)
     nb = 2 * cfg.harmonics
     # per pixel, scale and parity: half the taps (mirror pairs) x (1 add + NB FMAs), then
     # the curve twice (argmax, variance) at NB FMAs per angle and parity plus ~8 flops of
-    # analysis (and the pair's energy, 3 more)
-    flops = sum(len(g) * len(g[0].taps) // 2 * (1 + 2 * nb) for g in bank.banks) \
-        + sum(cfg.angles * (2 * (2 * nb * len(g) + 3 * (len(g) - 1)) + 8) for g in bank.banks)
+    # analysis (and the pair's energy, 3 more); summed scales share the largest's taps and
+    # one analysis
+    if cfg.scales == "sum":
+        big = max(len(g[0].taps) for g in bank.banks)
+        taps = big * len(bank.banks)
+        flops = sum(len(g) * big // 2 * (1 + 2 * nb) for g in bank.banks) \
+            + cfg.angles * (2 * sum(2 * nb * len(g) + 3 * (len(g) - 1) + 1 for g in bank.banks)
+                            + 8)
+    else:
+        taps = sum(len(g[0].taps) for g in bank.banks)
+        flops = sum(len(g) * len(g[0].taps) // 2 * (1 + 2 * nb) for g in bank.banks) \
+            + sum(cfg.angles * (2 * (2 * nb * len(g) + 3 * (len(g) - 1)) + 8)
+                  for g in bank.banks)
     dev = bank.rt.name
     peak = _peak_flops(bank.rt)
     params = {"angles": cfg.angles, "wavelengths": cfg.wavelengths, "elongation": cfg.elongation,
-              "filter": cfg.filter,
+              "filter": cfg.filter, "scales": cfg.scales,
               "harmonics": cfg.harmonics, "images": n, "shape": list(shape), "taps": taps}
     recs = [
         {"stage": "orientation", "metric": "throughput", "unit": "Mpixel/s",

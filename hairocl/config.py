@@ -124,19 +124,32 @@ class OrientationConfig:
     """The oriented filter bank (ALGORITHM.md, 2D orientation)."""
 
     angles: int = _p(64, "count", "K angles theta_i = i*pi/K; the field uses 32 to 180", lo=4, hi=720)
-    wavelengths: list = _p([1.0, 2.0], "px", "the across-strand Gaussian scale of each filter "
-                                             "(the paper's lambda = 2, 4; 1 and 2 measured "
-                                             "better on strands thinner than a pixel: "
-                                             "docs/DECISIONS.md, 'Orientation filter')", gt=0.0, hi=64.0)
-    elongation: float = _p(3.0, "1", "along-strand sigma / across-strand sigma", gt=0.0, hi=20.0)
-    filter: str = _p("quadrature", "-", "'quadrature' (default: the odd and even kernels' "
-                                        "energy), 'odd' (first derivative across: edges; "
-                                        "the bank before issue 14) or 'even' (second "
-                                        "derivative: a strand's crest)", choices=("quadrature", "odd", "even"))
+    wavelengths: list = _p([4.0, 8.0], "px", "the scale of each filter: a Gabor's period (the "
+                                             "default: 4 and 8, OpenCV's usual bank), the "
+                                             "across-strand Gaussian sigma of the odd, even and "
+                                             "quadrature kernels (there 1 and 2 suit strands "
+                                             "thinner than a pixel): docs/DECISIONS.md, "
+                                             "'Orientation filter'", gt=0.0, hi=64.0)
+    elongation: float = _p(2.0, "1", "along-strand sigma / across-strand sigma", gt=0.0, hi=20.0)
+    filter: str = _p("gabor", "-", "'gabor' (default: an even Gabor, the texture of locks; "
+                                   "docs/DECISIONS.md, 'A Gabor bank'), 'quadrature' (the odd and "
+                                   "even kernels' energy; the default before), 'odd' (first "
+                                   "derivative across: edges; the bank before issue 14) or "
+                                   "'even' (second derivative: a strand's crest)",
+                     choices=("gabor", "quadrature", "odd", "even"))
+    scales: str = _p("sum", "-", "how the scales' response curves combine: 'sum' (default: "
+                                 "the curves added, then one analysis) or 'best' (each scale's "
+                                 "analysis, the more confident kept per pixel; the default "
+                                 "before the Gabor bank)", choices=("sum", "best"))
     harmonics: int = _p(7, "count", "angular harmonics per parity steering the bank (odd "
                                     "m = 1, 3, ...; even m = 0, 2, ...); 7 reproduce "
-                                    "elongation-3 kernels to 1.2% (odd) and 3.5% (even) L2", lo=1, hi=31)
-    radius_sigmas: float = _p(3.0, "1", "kernel half-size in sigmas (of the larger axis)", gt=0.0, hi=10.0)
+                                    "elongation-3 kernels to 1.2% (odd) and 3.5% (even) L2, "
+                                    "the default Gabor to 9.5% (11 measured the same "
+                                    "accuracy on the quick set's views)", lo=1, hi=31)
+    radius_sigmas: float = _p(4.0, "1", "kernel half-size in sigmas: of the larger axis for "
+                                        "odd, even and quadrature kernels (3 suits them), of "
+                                        "the across-strand sigma for a Gabor (OpenCV's rule "
+                                        "is 3; 4 measured better)", gt=0.0, hi=10.0)
     max_confidence: float = _p(100.0, "1/rad^2", "confidence 1/sigma^2 is clamped here", gt=0.0)
     min_response: float = _p(1e-4, "luminance", "a pixel whose response curve spans less than "
                                                 "this has no direction (confidence 0); far below "

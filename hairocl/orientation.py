@@ -5,9 +5,13 @@ sigma = the paper's lambda, along-strand sigma = elongation x lambda), written i
 angular-harmonic basis. The odd kernel (first derivative across: a strand's edges) is
 K_theta(r, phi) = sum_{m odd} a_m(r) sin(m(phi - theta)); the even one (second derivative,
 zero-mean: its crest) is sum_{m even} b_m(r) cos(m(phi - theta)). ``orientation.filter``
-picks odd, even, or both as a quadrature pair (the response is their energy). The
-truncation to ``harmonics`` terms *is* the bank's definition: the NumPy reference and the
-OpenCV peer use exactly these steered kernels (``FilterBank.kernels``).
+picks odd, even, both as a quadrature pair (the response is their energy), or an even
+Gabor (a cosine of period lambda across the strand under a Gaussian: it answers the
+texture of locks and the gaps between them, which holds where single strands are far under
+a pixel). ``orientation.scales`` keeps the more confident scale per pixel, or adds the
+scales' curves before one analysis. The truncation to ``harmonics`` terms *is* the bank's
+definition: the NumPy reference and the OpenCV peer use exactly these steered kernels
+(``FilterBank.kernels``).
 """
 
 from __future__ import annotations
@@ -69,7 +73,20 @@ def _dog(dx: np.ndarray, dy: np.ndarray, sigma: float, elongation: float,
     return (dy ** 2 / sigma ** 2 - 1.0) / sigma ** 2 * g
 
 
-PARITIES = {"odd": ("odd",), "even": ("even",), "quadrature": ("odd", "even")}
+GABOR_SIGMA = 0.56   # a Gabor's across-strand sigma per unit wavelength: one octave of bandwidth
+
+
+def _gabor(dx: np.ndarray, dy: np.ndarray, wavelength: float, elongation: float) -> np.ndarray:
+    """The unrotated even Gabor: strand along +x, a cosine of period `wavelength` across
+    it under a Gaussian of sigma GABOR_SIGMA * wavelength across, elongation times that
+    along (made zero-mean with the basis)."""
+    s = GABOR_SIGMA * wavelength
+    g = np.exp(-dy ** 2 / (2 * s ** 2) - dx ** 2 / (2 * (elongation * s) ** 2))
+    return np.cos(2 * np.pi * dy / wavelength) * g
+
+
+PARITIES = {"odd": ("odd",), "even": ("even",), "quadrature": ("odd", "even"),
+            "gabor": ("gabor",)}
 
 
 def make_bank(sigma: float, elongation: float, radius_sigmas: float,
@@ -77,17 +94,23 @@ def make_bank(sigma: float, elongation: float, radius_sigmas: float,
     """The harmonic basis of one scale and parity, sampled at integer taps within the
     support disc (the centre too for even kernels, each basis function made zero-mean
     so that no steered kernel answers flat brightness)."""
-    if parity not in ("odd", "even"):
-        raise ValueError(f"parity '{parity}': expected 'odd' or 'even'")
-    radius = int(np.ceil(radius_sigmas * max(1.0, elongation) * sigma))
+    if parity not in ("odd", "even", "gabor"):
+        raise ValueError(f"parity '{parity}': expected 'odd', 'even' or 'gabor'")
+    gabor = parity == "gabor"
+    # a Gabor's support is radius_sigmas of its across-strand sigma (OpenCV's rule): its
+    # carrier has died out by then, and its length along the strand is cut at the disc
+    radius = int(np.ceil(radius_sigmas * (GABOR_SIGMA * sigma if gabor
+                                          else max(1.0, elongation) * sigma)))
     d = np.arange(-radius, radius + 1)
     dx, dy = (a.ravel() for a in np.meshgrid(d, d))
     r = np.hypot(dx, dy)
-    keep = (r <= radius) & ((r > 0) | (parity == "even"))
+    keep = (r <= radius) & ((r > 0) | (parity != "odd"))
     dx, dy, r = dx[keep], dy[keep], r[keep]
     phi = np.arctan2(dy, dx)
     psi = np.linspace(0, 2 * np.pi, QUADRATURE, endpoint=False)
-    ring = _dog(r[:, None] * np.cos(psi), r[:, None] * np.sin(psi), sigma, elongation, parity)
+    rx, ry = r[:, None] * np.cos(psi), r[:, None] * np.sin(psi)
+    ring = _gabor(rx, ry, sigma, elongation) if gabor else _dog(rx, ry, sigma, elongation, parity)
+    parity = "even" if gabor else parity
     w = np.empty((len(r), 2 * harmonics))
     if parity == "odd":
         for h, m in enumerate(range(1, 2 * harmonics, 2)):
@@ -148,28 +171,37 @@ class OrientationBank:
 
     @cached_property
     def _device_banks(self):
-        out = []
         th = np.arange(self.config.angles) * np.pi / self.config.angles
         trig = lambda m: np.stack([np.cos(np.outer(th, m)), np.sin(np.outer(th, m)),  # noqa: E731
                                    ], axis=-1).astype(np.float32)
-        for i, group in enumerate(self.banks):
-            b0 = group[0]
-            half = (b0.taps[:, 1] > 0) | ((b0.taps[:, 1] == 0) & (b0.taps[:, 0] > 0))
-            taps = np.ascontiguousarray(b0.taps[half])
+        if self.config.scales == "sum":   # one launch: every scale on the largest's taps
+            launches = [self.banks]
+        else:                             # a launch per scale, the more confident kept
+            launches = [[g] for g in self.banks]
+        out = []
+        for i, groups in enumerate(launches):
+            big = max((g[0] for g in groups), key=lambda b: b.radius)
+            half = (big.taps[:, 1] > 0) | ((big.taps[:, 1] == 0) & (big.taps[:, 0] > 0))
+            taps = np.ascontiguousarray(big.taps[half])
+            where = {tuple(t): k for k, t in enumerate(taps)}
             w, centre, tables = [], [], {}
-            for b in group:   # one half-plane tap list; the even bank adds the centre
-                sel = (b.taps[:, 1] > 0) | ((b.taps[:, 1] == 0) & (b.taps[:, 0] > 0))
-                assert np.array_equal(b.taps[sel], taps)
-                w.append(b.weights[sel])
-                at0 = np.all(b.taps == 0, axis=1)
-                centre.append(b.weights[at0][0] if at0.any() else np.zeros(b.weights.shape[1]))
-                tables[b.parity] = trig(b.orders)
+            for group in groups:
+                for b in group:   # one half-plane tap list; the even bank adds the centre
+                    sel = (b.taps[:, 1] > 0) | ((b.taps[:, 1] == 0) & (b.taps[:, 0] > 0))
+                    wb = np.zeros((len(taps), b.weights.shape[1]))
+                    wb[[where[tuple(t)] for t in b.taps[sel]]] = b.weights[sel]
+                    w.append(wb)
+                    at0 = np.all(b.taps == 0, axis=1)
+                    centre.append(b.weights[at0][0] if at0.any() else np.zeros(b.weights.shape[1]))
+                    tables[b.parity] = trig(b.orders)
+            group = groups[0]
             parity = sum({"odd": 1, "even": 2}[b.parity] for b in group)
-            nb = 2 * b0.harmonics
-            defines = {"RADIUS": b0.radius, "NTAPS": len(taps), "NB": nb, "PARITY": parity,
+            nb = 2 * big.harmonics
+            defines = {"RADIUS": big.radius, "NTAPS": len(taps), "NB": nb, "PARITY": parity,
                        "NANGLES": self.config.angles, "LX": LX, "LY": LY, "PX": PX, "RY": RY,
                        "MAX_CONF": float(self.config.max_confidence),
-                       "MIN_RESPONSE": float(self.config.min_response), "COMBINE": int(i > 0)}
+                       "MIN_RESPONSE": float(self.config.min_response), "COMBINE": int(i > 0),
+                       "NSC": len(groups)}
             k = self.rt.kernel("orientation", "orientation_bank", defines)
             dummy = np.zeros((1, 1, 2), np.float32)
             out.append((k, self.rt.to_device(taps, "taps"),

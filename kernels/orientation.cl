@@ -12,7 +12,10 @@
  * free: a strand's edges and crest answer alike). Per pixel: F_i = |R(theta_i)| (or the
  * pair's energy), theta* = argmax refined by a parabola, floor-removed variance,
  * confidence = min(1/var, MAX_CONF), 0 outside the hair mask. A second scale launched
- * with COMBINE keeps, per pixel, the scale whose confidence is higher.
+ * with COMBINE keeps, per pixel, the scale whose confidence is higher. With NSC > 1 one
+ * launch runs NSC scales on one tap list (the largest scale's; the smaller ones' weights
+ * are zero past their discs) and their curves are summed before the analysis,
+ * F_i = sum_s F_i^s (orientation.scales = "sum").
  */
 #if !defined(RADIUS) || !defined(NTAPS) || !defined(NB) || !defined(NANGLES) || \
     !defined(LX) || !defined(LY) || !defined(PX) || !defined(RY) || !defined(MAX_CONF) || \
@@ -23,10 +26,14 @@
 #error "PARITY must be 1 (odd), 2 (even) or 3 (both)"
 #endif
 
+#ifndef NSC
+#define NSC 1
+#endif
 #define NH (NB / 2)
 #define ODD (PARITY & 1)
 #define EVEN ((PARITY & 2) >> 1)
-#define NW (NB * (ODD + EVEN))      /* weights per tap: the odd basis, then the even one */
+#define NW1 (NB * (ODD + EVEN))     /* weights per tap and scale: the odd basis, then the even one */
+#define NW (NW1 * NSC)              /* weights per tap: scale after scale */
 #define EOFF (NB * ODD)             /* where the even basis starts in a tap's weights */
 #if PX == 4
 #define VEC float4
@@ -64,8 +71,8 @@ inline VEC steer(const VEC *acc, __constant const float *trig, const int i)
     return r;
 }
 
-inline VEC curve_at(const VEC *acc, __constant const float *trig,
-                    __constant const float *trig_e, const int i)
+inline VEC curve_one(const VEC *acc, __constant const float *trig,
+                     __constant const float *trig_e, const int i)
 {
 #if PARITY == 1
     return fabs(steer(acc, trig, i));
@@ -75,6 +82,14 @@ inline VEC curve_at(const VEC *acc, __constant const float *trig,
     const VEC o = steer(acc, trig, i), e = steer(acc + EOFF, trig_e, i);
     return sqrt(o * o + e * e);
 #endif
+}
+
+inline VEC curve_at(const VEC *acc, __constant const float *trig,
+                    __constant const float *trig_e, const int i)
+{
+    VEC f = curve_one(acc, trig, trig_e, i);
+    for (int s = 1; s < NSC; ++s) f += curve_one(acc + s * NW1, trig, trig_e, i);
+    return f;
 }
 
 inline void analyse(const VEC *acc, __constant const float *trig,
@@ -166,22 +181,27 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
         for (int r = 0; r < RY; ++r) {
             const VEC a = VLOAD(0, tile + (cy + r + d.y) * SPANX + cx + d.x);
             const VEC c = VLOAD(0, tile + (cy + r - d.y) * SPANX + cx - d.x);
+            for (int s = 0; s < NSC; ++s) {
+                const int o = s * NW1;
 #if ODD
-            const VEC vo = a - c;
-            for (int b = 0; b < NB; ++b) acc[r][b] = fma((VEC)(w[b]), vo, acc[r][b]);
+                const VEC vo = a - c;
+                for (int b = 0; b < NB; ++b) acc[r][o + b] = fma((VEC)(w[o + b]), vo, acc[r][o + b]);
 #endif
 #if EVEN
-            const VEC ve = a + c;
-            for (int b = 0; b < NB; ++b)
-                acc[r][EOFF + b] = fma((VEC)(w[EOFF + b]), ve, acc[r][EOFF + b]);
+                const VEC ve = a + c;
+                for (int b = 0; b < NB; ++b)
+                    acc[r][o + EOFF + b] = fma((VEC)(w[o + EOFF + b]), ve, acc[r][o + EOFF + b]);
 #endif
+            }
         }
     }
 #if EVEN
     for (int r = 0; r < RY; ++r) {   /* the centre tap (even kernels only are non-zero there) */
         const VEC v0 = VLOAD(0, tile + (cy + r) * SPANX + cx);
-        for (int b = 0; b < NB; ++b)
-            acc[r][EOFF + b] = fma((VEC)(centre[EOFF + b]), v0, acc[r][EOFF + b]);
+        for (int s = 0; s < NSC; ++s)
+            for (int b = 0; b < NB; ++b)
+                acc[r][s * NW1 + EOFF + b] = fma((VEC)(centre[s * NW1 + EOFF + b]), v0,
+                                                 acc[r][s * NW1 + EOFF + b]);
     }
 #endif
 

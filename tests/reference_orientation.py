@@ -50,9 +50,15 @@ def analyse(F: np.ndarray, max_conf: float, min_response: float = 1e-4):
 
 
 def orientation_reference(img: np.ndarray, banks: list, angles: int,
-                          max_conf: float, mask: np.ndarray | None = None):
+                          max_conf: float, mask: np.ndarray | None = None, scales: str = "best"):
     """The whole bank: each scale (a bank or a group of banks), then the scale with the
-    higher confidence wins."""
+    higher confidence wins; with scales = "sum", one analysis of the scales' summed curves."""
+    if scales == "sum":
+        F = sum(bank_response(img.astype(np.float64), b, angles) for b in banks)
+        th, var, conf, _ = analyse(F, max_conf)
+        if mask is not None:
+            conf = np.where(mask == 2, conf, 0.0)
+        return [th, var, conf]
     best = None
     for b in banks:
         th, var, conf, peak = analyse(bank_response(img.astype(np.float64), b, angles), max_conf)

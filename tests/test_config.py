@@ -12,10 +12,13 @@ def test_paper_defaults():
     c = Config()
     assert c.growth.segment_length == pytest.approx(0.8e-3)
     assert c.growth.r0 == pytest.approx(20e-3)
-    # the one departure here (issue 14, docs/DECISIONS.md "Orientation filter"): the paper's
-    # lambda = 2, 4 read as the across-strand sigma was twice too coarse for strands under a
-    # pixel; sigma 1 and 2 of a quadrature pair halved the orientation error
-    assert c.orientation.wavelengths == [1.0, 2.0] and c.orientation.filter == "quadrature"
+    # the one departure here (issue 14, docs/DECISIONS.md "A Gabor bank"): the paper's
+    # first-derivative filters answer a strand's edges, which at VGA are far under a pixel;
+    # an even Gabor of period 4 and 8 px, its scales' curves summed, reads the locks'
+    # texture and cut the orientation error on every third-party capture measured
+    o = c.orientation
+    assert (o.filter, o.wavelengths, o.elongation, o.scales, o.radius_sigmas) == \
+        ("gabor", [4.0, 8.0], 2.0, "sum", 4.0)
     assert c.growth.distance == "chord" and c.growth.stop == "paper"
     # directions over the whole sphere: 10,000 give 3,414 roots on the paper rig, nearer the
     # paper's 5,000 grown fibres than 5,000 directions (1,689 roots) were

@@ -25,8 +25,10 @@ DEVSET = Path(os.environ.get("HAIROCL_DEVSET", Path(__file__).resolve().parents[
 RUBY = DEVSET / "ruby"
 # E_B^H's weight 5 over 1.5 mm (sixth stop of 2026-12-16): F1 0.576, length 0.39 (0.592, 0.42 before)
 # Eq. 2's tangent prior 0.1 (first stop of 2026-12-17): F1 0.603, length 0.52
-F1_FLOOR = 0.5         # measured 0.603; the old defaults 0.000
-LENGTH_FLOOR = 0.42    # measured 0.52; without the tangent prior 0.39; the old defaults 0.02
+# the Gabor bank (second stop of 2026-12-17): F1 0.577, length 0.76 (at 320x240 its periods
+# of 4 and 8 px are coarse: one of the two captures measured that lost F1; docs/DECISIONS.md)
+F1_FLOOR = 0.5         # measured 0.577; the old defaults 0.000
+LENGTH_FLOOR = 0.6     # measured 0.76; the quadrature bank 0.52; the old defaults 0.02
 IOU_FLOOR = 0.70       # measured 0.78 (frame 0); the HSV rule alone 0.52
 
 

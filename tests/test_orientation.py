@@ -28,12 +28,16 @@ def _angle_diff(a, b):
 @pytest.mark.parametrize("angles,h,w,dtype,kind", [
     (8, 45, 67, np.uint8, "odd"), (17, 31, 29, np.float32, "odd"), (64, 23, 40, np.uint8, "odd"),
     (8, 45, 67, np.uint8, "even"), (17, 31, 29, np.float32, "quadrature"),
-    (64, 23, 40, np.uint8, "quadrature")])
+    (64, 23, 40, np.uint8, "quadrature"), (64, 37, 52, np.uint8, "gabor"),
+    (19, 29, 33, np.float32, "quadrature-sum")])
 def test_kernel_matches_reference(runtime, angles, h, w, dtype, kind):
     rng = np.random.default_rng(angles * 1000 + h + len(kind))
-    cfg = OrientationConfig(angles=angles, wavelengths=[2.0, 3.0] if kind == "odd" else [1.0, 2.0],
-                            max_confidence=50.0, filter=kind,
-                            elongation=2.0 if kind == "odd" else 3.0)
+    kind, _, scales = kind.partition("-")
+    wavelengths = {"odd": [2.0, 3.0], "gabor": [4.0, 8.0]}.get(kind, [1.0, 2.0])
+    cfg = OrientationConfig(angles=angles, wavelengths=wavelengths, max_confidence=50.0,
+                            filter=kind, elongation={"odd": 2.0, "gabor": 2.0}.get(kind, 3.0),
+                            scales="sum" if kind == "gabor" else (scales or "best"),
+                            radius_sigmas=4.0 if kind == "gabor" else 3.0)
     n = 2
     base = rng.random((n, h, w))
     # smooth random texture with a direction, plus noise: a realistic, non-degenerate curve
@@ -46,7 +50,8 @@ def test_kernel_matches_reference(runtime, angles, h, w, dtype, kind):
     bank = OrientationBank(cfg, runtime).banks
     for i in range(n):
         src = imgs[i].astype(np.float64) / (255.0 if dtype == np.uint8 else 1.0)
-        th, var, conf = orientation_reference(src, bank, angles, cfg.max_confidence, mask[i])
+        th, var, conf = orientation_reference(src, bank, angles, cfg.max_confidence, mask[i],
+                                              cfg.scales)
         dth = _angle_diff(got.theta[i], th)
         bad = (dth > ANGLE_TOL_DEG) | (np.abs(got.variance[i] - var) > VAR_RTOL * var + 1e-6)
         assert bad.mean() <= MAX_DISAGREE, (bad.mean(), dth.max())
@@ -86,6 +91,29 @@ def test_even_kernels_are_the_rotated_second_derivative():
         exact[disc] -= exact[disc].mean()
         assert abs(K[k][disc].sum()) < 1e-9                 # zero-mean: flat regions answer 0
         assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
+
+
+def test_gabor_kernels_are_the_rotated_gabor():
+    """The even Gabor (period 8 px, sigma 0.56 x 8 across, twice that along, cut at 4 sigma)
+    steers within 3% (L2) of the exactly rotated, zero-mean kernel at 9 harmonics, and
+    within 10% at the default 7 (whose truncation is the bank's definition)."""
+    for harmonics, tol in ((9, 0.03), (7, 0.10)):
+        b = make_bank(8.0, 2.0, 4.0, harmonics, "gabor")
+        assert b.radius == 18 and b.parity == "even"
+        K = b.kernels(8)
+        d = np.arange(-b.radius, b.radius + 1)
+        dx, dy = np.meshgrid(d, d)
+        disc = np.hypot(dx, dy) <= b.radius
+        for k in range(8):
+            th = k * np.pi / 8
+            s = dx * np.cos(th) + dy * np.sin(th)
+            t = -dx * np.sin(th) + dy * np.cos(th)
+            sig = 0.56 * 8
+            exact = np.cos(2 * np.pi * t / 8) * np.exp(-t ** 2 / (2 * sig ** 2)
+                                                       - s ** 2 / (8 * sig ** 2)) * disc
+            exact[disc] -= exact[disc].mean()
+            assert abs(K[k][disc].sum()) < 1e-9
+            assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < tol, (harmonics, k)
 
 
 def test_quadrature_finds_a_thin_line_crest(runtime):
