@@ -61,17 +61,29 @@ def test_kernel_matches_reference(runtime, angles, h, w, dtype, kind):
         assert np.all(np.isfinite(got.theta[i])) and np.all((got.theta[i] >= 0) & (got.theta[i] < np.pi))
 
 
+def _rotated_frames(radius: int, angles: int = 8):
+    """Per angle theta_k = k pi / angles: (along s, across t) coordinates of a kernel's
+    taps, and its support disc."""
+    d = np.arange(-radius, radius + 1)
+    dx, dy = np.meshgrid(d, d)
+    disc = np.hypot(dx, dy) <= radius
+    for k in range(angles):
+        th = k * np.pi / angles
+        yield k, dx * np.cos(th) + dy * np.sin(th), -dx * np.sin(th) + dy * np.cos(th), disc
+
+
+def _zero_mean_on(exact: np.ndarray, disc: np.ndarray) -> np.ndarray:
+    exact = exact * disc
+    exact[disc] -= exact[disc].mean()
+    return exact
+
+
 def test_steered_kernels_are_the_rotated_dog():
     """The harmonic truncation is within 1% (L2) of the exactly rotated kernel."""
     b = make_bank(4.0, 2.0, 3.0, 5)
     K = b.kernels(8)
-    d = np.arange(-b.radius, b.radius + 1)
-    dx, dy = np.meshgrid(d, d)
-    for k in range(8):
-        th = k * np.pi / 8
-        s = dx * np.cos(th) + dy * np.sin(th)
-        t = -dx * np.sin(th) + dy * np.cos(th)
-        exact = t / 16 * np.exp(-t ** 2 / 32 - s ** 2 / 128) * (np.hypot(dx, dy) <= b.radius)
+    for k, s, t, disc in _rotated_frames(b.radius):
+        exact = t / 16 * np.exp(-t ** 2 / 32 - s ** 2 / 128) * disc
         assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
 
 
@@ -80,15 +92,8 @@ def test_even_kernels_are_the_rotated_second_derivative():
     of the exactly rotated kernel (with its mean removed) at every angle."""
     b = make_bank(2.0, 3.0, 3.0, 11, "even")
     K = b.kernels(8)
-    d = np.arange(-b.radius, b.radius + 1)
-    dx, dy = np.meshgrid(d, d)
-    disc = np.hypot(dx, dy) <= b.radius
-    for k in range(8):
-        th = k * np.pi / 8
-        s = dx * np.cos(th) + dy * np.sin(th)
-        t = -dx * np.sin(th) + dy * np.cos(th)
-        exact = (t ** 2 / 4 - 1) / 4 * np.exp(-t ** 2 / 8 - s ** 2 / 72) * disc
-        exact[disc] -= exact[disc].mean()
+    for k, s, t, disc in _rotated_frames(b.radius):
+        exact = _zero_mean_on((t ** 2 / 4 - 1) / 4 * np.exp(-t ** 2 / 8 - s ** 2 / 72), disc)
         assert abs(K[k][disc].sum()) < 1e-9                 # zero-mean: flat regions answer 0
         assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < 0.01
 
@@ -97,21 +102,14 @@ def test_gabor_kernels_are_the_rotated_gabor():
     """The even Gabor (period 8 px, sigma 0.56 x 8 across, twice that along, cut at 4 sigma)
     steers within 3% (L2) of the exactly rotated, zero-mean kernel at 9 harmonics, and
     within 10% at the default 7 (whose truncation is the bank's definition)."""
+    sig = 0.56 * 8
     for harmonics, tol in ((9, 0.03), (7, 0.10)):
         b = make_bank(8.0, 2.0, 4.0, harmonics, "gabor")
         assert b.radius == 18 and b.parity == "even"
         K = b.kernels(8)
-        d = np.arange(-b.radius, b.radius + 1)
-        dx, dy = np.meshgrid(d, d)
-        disc = np.hypot(dx, dy) <= b.radius
-        for k in range(8):
-            th = k * np.pi / 8
-            s = dx * np.cos(th) + dy * np.sin(th)
-            t = -dx * np.sin(th) + dy * np.cos(th)
-            sig = 0.56 * 8
-            exact = np.cos(2 * np.pi * t / 8) * np.exp(-t ** 2 / (2 * sig ** 2)
-                                                       - s ** 2 / (8 * sig ** 2)) * disc
-            exact[disc] -= exact[disc].mean()
+        for k, s, t, disc in _rotated_frames(b.radius):
+            exact = _zero_mean_on(np.cos(2 * np.pi * t / 8)
+                                  * np.exp(-t ** 2 / (2 * sig ** 2) - s ** 2 / (8 * sig ** 2)), disc)
             assert abs(K[k][disc].sum()) < 1e-9
             assert np.linalg.norm(K[k] - exact) / np.linalg.norm(exact) < tol, (harmonics, k)
 
