@@ -1,8 +1,8 @@
 """2D hair orientation per image: the steered filter bank on the device (ALGORITHM.md).
 
-The bank is K rotated anisotropic derivative-of-Gaussian kernels per scale (across-strand
-sigma = the paper's lambda, along-strand sigma = elongation x lambda), written in an
-angular-harmonic basis. The odd kernel (first derivative across: a strand's edges) is
+The bank is K rotated anisotropic kernels per scale (by default even Gabors of period
+lambda; else derivatives of a Gaussian of across-strand sigma = lambda, along-strand sigma
+= elongation x lambda), written in an angular-harmonic basis. The odd kernel (first derivative across: a strand's edges) is
 K_theta(r, phi) = sum_{m odd} a_m(r) sin(m(phi - theta)); the even one (second derivative,
 zero-mean: its crest) is sum_{m even} b_m(r) cos(m(phi - theta)). ``orientation.filter``
 picks odd, even, both as a quadrature pair (the response is their energy), or an even
@@ -91,8 +91,9 @@ PARITIES = {"odd": ("odd",), "even": ("even",), "quadrature": ("odd", "even"),
 
 def make_bank(sigma: float, elongation: float, radius_sigmas: float,
               harmonics: int, parity: str = "odd") -> FilterBank:
-    """The harmonic basis of one scale and parity, sampled at integer taps within the
-    support disc (the centre too for even kernels, each basis function made zero-mean
+    """The harmonic basis of one scale and parity ('odd', 'even' or 'gabor'; sigma is the
+    across-strand sigma, or a Gabor's period), sampled at integer taps within the support
+    disc (the centre too for even kernels and Gabors, each basis function made zero-mean
     so that no steered kernel answers flat brightness)."""
     if parity not in ("odd", "even", "gabor"):
         raise ValueError(f"parity '{parity}': expected 'odd', 'even' or 'gabor'")
