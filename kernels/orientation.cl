@@ -181,14 +181,18 @@ void orientation_bank(__global const float *images,   /* [N, H, W] luminance */
         for (int r = 0; r < RY; ++r) {
             const VEC a = VLOAD(0, tile + (cy + r + d.y) * SPANX + cx + d.x);
             const VEC c = VLOAD(0, tile + (cy + r - d.y) * SPANX + cx - d.x);
-            for (int s = 0; s < NSC; ++s) {
+#if ODD
+            const VEC vo = a - c;
+#endif
+#if EVEN
+            const VEC ve = a + c;
+#endif
+            for (int s = 0; s < NSC; ++s) {   /* every scale reads the same tap pair */
                 const int o = s * NW1;
 #if ODD
-                const VEC vo = a - c;
                 for (int b = 0; b < NB; ++b) acc[r][o + b] = fma((VEC)(w[o + b]), vo, acc[r][o + b]);
 #endif
 #if EVEN
-                const VEC ve = a + c;
                 for (int b = 0; b < NB; ++b)
                     acc[r][o + EOFF + b] = fma((VEC)(w[o + EOFF + b]), ve, acc[r][o + EOFF + b]);
 #endif
