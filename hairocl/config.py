@@ -182,11 +182,18 @@ class RootsConfig:
                     "coverage, not per-hair accuracy: 5,000 -> 10,000 raised recall 0.52 -> "
                     "0.61 at alpha4 = 3 (docs/DECISIONS.md)", lo=1, hi=10_000_000)
     scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up", lo=0.0, hi=180.0)
-    face_exclusion: float = _p(40.0, "deg", "no roots within this angle of the face direction, "
-                                            "below the brow (ALGORITHM.md's 60° left out the "
-                                            "temples, where hair that falls beside the face "
-                                            "grows: 40 over the quick set, docs/DECISIONS.md)",
-                               lo=0.0, hi=180.0)
+    scalp_polar_back: float = _p(120.0, "deg", "the same limit straight behind the face: the "
+                                               "nape's hairline lies lower than the temples' "
+                                               "(on the cosine of the azimuth from the face "
+                                               "between; needs a face direction, given or "
+                                               "inferred): 120 over the quick set, "
+                                               "docs/DECISIONS.md 'Roots behind and beside the "
+                                               "face'", lo=0.0, hi=180.0)
+    face_exclusion: float = _p(20.0, "deg", "no roots within this angle of the face direction, "
+                                            "below the brow (ALGORITHM.md's 60° and the 40° "
+                                            "after it left out the temples, where hair that "
+                                            "falls beside the face grows: 20 over the quick "
+                                            "set, docs/DECISIONS.md)", lo=0.0, hi=180.0)
     initial: str = _p("observed", "-", "d0 from the observed orientation at the root where there "
                                        "is one ('observed', ALGORITHM.md) or the paper's "
                                        "heuristic alone ('heuristic')", choices=("observed", "heuristic"))

@@ -67,13 +67,19 @@ def _frame(up: np.ndarray, face: np.ndarray | None) -> np.ndarray:
 def scalp_region(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
                  face: np.ndarray | None, cfg: RootsConfig, whole_head: bool) -> np.ndarray:
     """Whether points lie where hair grows: everywhere on a scalp-only mesh; on a whole
-    head, a cap about up, less the face below the brow."""
+    head, a cap about up that reaches lower behind the face (the nape) than beside it,
+    less the face below the brow."""
     if not whole_head:
         return np.ones(len(points), bool)
     d = points - centre
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     polar = np.degrees(np.arccos(np.clip(d @ up, -1, 1)))
-    keep = polar <= cfg.scalp_polar_max
+    limit = np.full(len(points), cfg.scalp_polar_max)
+    if face is not None and cfg.scalp_polar_back != cfg.scalp_polar_max:
+        h = d - np.outer(d @ up, up)
+        behind = np.clip(-(h @ face) / np.maximum(np.linalg.norm(h, axis=1), 1e-12), 0.0, 1.0)
+        limit += (cfg.scalp_polar_back - cfg.scalp_polar_max) * behind
+    keep = polar <= limit
     if face is not None:
         to_face = np.degrees(np.arccos(np.clip(d @ face, -1, 1)))
         below_brow = np.degrees(np.arcsin(np.clip(d @ up, -1, 1))) < cfg.brow_elevation
@@ -103,7 +109,8 @@ def head_centre(mesh, up: np.ndarray) -> np.ndarray:
     return c
 
 
-FACE_MIN_SKIN = 0.02   # share of candidate roots that must show skin to infer a face direction
+FACE_MIN_SKIN = 0.01   # share of candidate roots that must show skin to infer a face direction
+#                        (2% missed ruby's keyed face, 1.8%: docs/DECISIONS.md, "Roots behind ...")
 
 
 def infer_face(locs: np.ndarray, centre: np.ndarray, up: np.ndarray, skin: np.ndarray

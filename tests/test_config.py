@@ -31,6 +31,10 @@ def test_paper_defaults():
     # Eq. 2 with a prior that hair runs along the hull (docs/DECISIONS.md "A prior on Eq. 2"):
     # 0 is the paper's observer
     assert c.growth.tangent_prior == pytest.approx(0.1)
+    # a whole head's scalp region (docs/DECISIONS.md "Roots behind and beside the face"):
+    # 100° from up beside the face, 120° behind it; no roots within 20° of the face
+    r = c.roots
+    assert (r.scalp_polar_max, r.scalp_polar_back, r.face_exclusion) == (100.0, 120.0, 20.0)
 
 
 def test_toml_round_trip(tmp_path):

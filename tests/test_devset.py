@@ -27,7 +27,9 @@ RUBY = DEVSET / "ruby"
 # Eq. 2's tangent prior 0.1 (first stop of 2026-12-17): F1 0.603, length 0.52
 # the Gabor bank (second stop of 2026-12-17): F1 0.577, length 0.76 (at 320x240 its periods
 # of 4 and 8 px are coarse: one of the two captures measured that lost F1; docs/DECISIONS.md)
-F1_FLOOR = 0.5         # measured 0.577; the old defaults 0.000
+# roots 120° from up behind the face, 20° off it (third stop of 2026-12-17): F1 0.621,
+# length 0.76, stubs 5.2% (docs/DECISIONS.md, "Roots behind and beside the face")
+F1_FLOOR = 0.57        # measured 0.621; 0.577 before the roots change; the old defaults 0.000
 LENGTH_FLOOR = 0.6     # measured 0.76; the quadrature bank 0.52; the old defaults 0.02
 IOU_FLOOR = 0.70       # measured 0.78 (frame 0); the HSV rule alone 0.52
 

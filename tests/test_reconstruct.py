@@ -56,7 +56,10 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     0.73 and the recall floor up from 0.71 (F1's from 0.72): the defaults before it fail the
     recall floor, and the quick set's grooms gained 0.02-0.07 (docs/DECISIONS.md, "A prior
     on Eq. 2"). The Gabor bank (second stop of 2026-12-17) measured P 0.693, R 0.851,
-    F1 0.764, length 1.14, jitter 0.48 mm: the floors stay."""
+    F1 0.764, length 1.14, jitter 0.48 mm: the floors stay. Roots lower behind the face
+    and 20° off it (third stop of 2026-12-17) measured P 0.676, R 0.846, F1 0.752,
+    length 1.05, jitter 0.45 mm: this generator grows no hair past 95° from up, so the
+    roots added behind cost it precision; the floors stay (docs/DECISIONS.md)."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)

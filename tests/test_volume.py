@@ -11,7 +11,7 @@ import hairocl
 from hairocl.accuracy import seen_by_masks
 from hairocl.config import Config
 from hairocl.errors import CaptureError
-from hairocl.roots import roots, saff_kuijlaars
+from hairocl.roots import roots, saff_kuijlaars, scalp_region
 from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
 from hairocl.volume import Carver, Grid, carve, silhouette_distance
 from reference_carve import carve_reference
@@ -138,11 +138,15 @@ def test_roots_on_scalp_near_true_roots(tmp_path):
     path = hairocl.synth.make_capture(tmp_path / "dense", "small", progress=False, hairs=3000,
                                       frames=1)
     cap = hairocl.load_capture(path)
-    # the generator grows no hair within 65 deg of the face below the brow; the default
-    # exclusion (40 deg, for grooms made elsewhere: docs/DECISIONS.md) puts roots under the
-    # hair that covers this head's temples, so the placement is checked at the head's own
-    cfg = hairocl.Config().with_overrides(["roots.face_exclusion=65"])
+    # the generator grows no hair within 65 deg of the face below the brow, nor past 95 deg
+    # from up all round; the defaults (20 deg; 100 deg beside the face, 120 behind it: for
+    # grooms made elsewhere, docs/DECISIONS.md) put roots under the hair that covers this
+    # head's temples and nape, so the placement is checked at the head's own region
+    cfg = hairocl.Config().with_overrides(["roots.face_exclusion=65", "roots.scalp_polar_back=100"])
     r = roots(cap, config=cfg)
+    wide = roots(cap, config=hairocl.Config().with_overrides(["roots.face_exclusion=65"]))
+    up = cap.up / np.linalg.norm(cap.up)
+    assert len(wide) > len(r) and (wide.positions @ up).min() < (r.positions @ up).min()
     assert len(r) > 500
     _, dist, _ = trimesh.proximity.closest_point(cap.scalp, r.positions)
     assert dist.max() < 0.5e-3
@@ -151,6 +155,25 @@ def test_roots_on_scalp_near_true_roots(tmp_path):
     assert np.allclose(np.linalg.norm(r.directions, axis=1), 1.0)
     # the paper's heuristic: below the equator straight down, above it down the tangent
     assert np.all(r.directions @ cap.up <= 1e-9)
+
+
+def test_the_scalp_region_reaches_lower_behind_the_face():
+    """roots.scalp_polar_back: the polar limit is scalp_polar_max beside the face and
+    scalp_polar_back straight behind it, on the cosine of the azimuth between (issue 14)."""
+    up, face = np.array([0.0, 0, 1]), np.array([0.0, -1, 0])
+
+    def at(polar, azimuth):          # azimuth in degrees from the face, about up
+        p, a = np.radians(polar), np.radians(azimuth)
+        return np.array([[np.sin(p) * np.sin(a), -np.sin(p) * np.cos(a), np.cos(p)]])
+
+    cfg = Config().with_overrides(["roots.scalp_polar_max=100", "roots.scalp_polar_back=130"]).roots
+    region = lambda pt, f=face: bool(scalp_region(pt * 0.1 + 1.0, np.ones(3), up, f, cfg, True)[0])
+    assert region(at(128, 180)) and not region(at(132, 180))          # straight behind
+    assert region(at(98, 90)) and not region(at(102, 90))             # beside: the old cap
+    lim = 100 + 30 * np.cos(np.radians(45))                           # half-way round the back
+    assert region(at(lim - 1, 135)) and not region(at(lim + 1, 135))
+    assert region(at(lim - 1, -135)) and not region(at(lim + 1, -135))
+    assert not region(at(128, 180), None)                             # no face: the plain cap
 
 
 def test_observed_root_directions(small_volume, small_capture_dir):
