@@ -75,9 +75,11 @@ def scalp_region(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     polar = np.degrees(np.arccos(np.clip(d @ up, -1, 1)))
     limit = np.full(len(points), cfg.scalp_polar_max)
-    if face is not None and cfg.scalp_polar_back != cfg.scalp_polar_max:
+    fh = None if face is None else face - np.dot(face, up) * up    # azimuth of a tilted face too
+    if fh is not None and np.linalg.norm(fh) > 1e-6 and cfg.scalp_polar_back != cfg.scalp_polar_max:
         h = d - np.outer(d @ up, up)
-        behind = np.clip(-(h @ face) / np.maximum(np.linalg.norm(h, axis=1), 1e-12), 0.0, 1.0)
+        cos_az = (h @ fh) / np.maximum(np.linalg.norm(h, axis=1) * np.linalg.norm(fh), 1e-12)
+        behind = np.clip(-cos_az, 0.0, 1.0)
         limit += (cfg.scalp_polar_back - cfg.scalp_polar_max) * behind
     keep = polar <= limit
     if face is not None:

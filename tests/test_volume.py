@@ -174,6 +174,8 @@ def test_the_scalp_region_reaches_lower_behind_the_face():
     assert region(at(lim - 1, 135)) and not region(at(lim + 1, 135))
     assert region(at(lim - 1, -135)) and not region(at(lim + 1, -135))
     assert not region(at(128, 180), None)                             # no face: the plain cap
+    tilted = np.array([0.0, -np.cos(0.5), -np.sin(0.5)])              # a face looking down
+    assert region(at(128, 180), tilted) and not region(at(102, 90), tilted)
 
 
 def test_observed_root_directions(small_volume, small_capture_dir):
