@@ -71,17 +71,13 @@ def bench_orientation(size: str, device) -> list[dict]:
     # the curve twice (argmax, variance) at NB FMAs per angle and parity plus ~8 flops of
     # analysis (and the pair's energy, 3 more); summed scales share the largest's taps and
     # one analysis
-    if cfg.scales == "sum":
-        big = max(len(g[0].taps) for g in bank.banks)
-        taps = big * len(bank.banks)
-        flops = sum(len(g) * big // 2 * (1 + 2 * nb) for g in bank.banks) \
-            + cfg.angles * (2 * sum(2 * nb * len(g) + 3 * (len(g) - 1) + 1 for g in bank.banks)
-                            + 8)
-    else:
-        taps = sum(len(g[0].taps) for g in bank.banks)
-        flops = sum(len(g) * len(g[0].taps) // 2 * (1 + 2 * nb) for g in bank.banks) \
-            + sum(cfg.angles * (2 * (2 * nb * len(g) + 3 * (len(g) - 1)) + 8)
-                  for g in bank.banks)
+    summed = cfg.scales == "sum"
+    big = max(len(g[0].taps) for g in bank.banks)
+    scale_taps = [big if summed else len(g[0].taps) for g in bank.banks]
+    taps = sum(scale_taps)
+    curves = [2 * nb * len(g) + 3 * (len(g) - 1) + int(summed) for g in bank.banks]
+    flops = sum(len(g) * t // 2 * (1 + 2 * nb) for g, t in zip(bank.banks, scale_taps)) \
+        + sum(cfg.angles * (2 * c + 8) for c in ([sum(curves)] if summed else curves))
     dev = bank.rt.name
     peak = _peak_flops(bank.rt)
     params = {"angles": cfg.angles, "wavelengths": cfg.wavelengths, "elongation": cfg.elongation,

@@ -153,6 +153,11 @@ def _as_images(images) -> np.ndarray:
     return np.nan_to_num(np.stack(grey), nan=0.0, posinf=0.0, neginf=0.0)
 
 
+def _half_plane(taps: np.ndarray) -> np.ndarray:
+    """Which taps lie in the half plane the kernel reads (each with its mirror image)."""
+    return (taps[:, 1] > 0) | ((taps[:, 1] == 0) & (taps[:, 0] > 0))
+
+
 class OrientationBank:
     """The filter-bank stage for one device and configuration; call it on image batches."""
 
@@ -182,13 +187,12 @@ class OrientationBank:
         out = []
         for i, groups in enumerate(launches):
             big = max((g[0] for g in groups), key=lambda b: b.radius)
-            half = (big.taps[:, 1] > 0) | ((big.taps[:, 1] == 0) & (big.taps[:, 0] > 0))
-            taps = np.ascontiguousarray(big.taps[half])
+            taps = np.ascontiguousarray(big.taps[_half_plane(big.taps)])
             where = {tuple(t): k for k, t in enumerate(taps)}
             w, centre, tables = [], [], {}
             for group in groups:
                 for b in group:   # one half-plane tap list; the even bank adds the centre
-                    sel = (b.taps[:, 1] > 0) | ((b.taps[:, 1] == 0) & (b.taps[:, 0] > 0))
+                    sel = _half_plane(b.taps)
                     wb = np.zeros((len(taps), b.weights.shape[1]))
                     wb[[where[tuple(t)] for t in b.taps[sel]]] = b.weights[sel]
                     w.append(wb)
