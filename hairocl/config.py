@@ -283,6 +283,11 @@ class NoiseConfig:
                                    "fire only after the tip has left the hair (reached the "
                                    "hull's surface, or run unobserved); 0 keeps every point "
                                    "(the paper) (docs/DECISIONS.md)", lo=0.0)
+    label_stub: float = _p(10e-3, "m", "a hair the hair-label test (growth.hair_stop) ended "
+                                       "before it was this long (a stub's length) is dropped: "
+                                       "its root sits on what one camera took for hair and the "
+                                       "others do not (docs/DECISIONS.md, \"Stubs the hair-"
+                                       "label test ended\"); 0 keeps them (the paper)", lo=0.0)
 
 
 @dataclass

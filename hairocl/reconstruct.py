@@ -22,7 +22,7 @@ from .orientation import OrientationBank
 from .roots import Roots
 from .roots import roots as find_roots
 from .segment import segment
-from .strands import Strands, finish, grow, trim_tips
+from .strands import Strands, finish, grow, label_stubs, trim_tips
 from .volume import Volume, carve
 
 
@@ -206,9 +206,14 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     segmentation, so that only hair pixels count), capture metadata and the report."""
     from .colour import view_colours
     t0 = time.perf_counter()
+    off_hair = 0
     if stop is not None:
         count = trim_tips(count, stop, config.noise, config.growth.segment_length)
+        drop = label_stubs(count, stop, config.noise, config.growth.segment_length)
+        off_hair = int(drop.sum())
+        count = np.where(drop, 1, count).astype(count.dtype)   # finish() drops 1-point hairs
     strands = finish(positions, count, config)
+    strands.report["hairs_off_hair"] = off_hair
     strands.root_colours = view_colours(capture, positions, count, labels)
     if stop is not None:
         strands.report.update(growth_summary(count, stop, strands.root_index,

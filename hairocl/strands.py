@@ -397,6 +397,14 @@ def trim_tips(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) 
     return np.where(ended, np.maximum(1, count - cut), count).astype(count.dtype)
 
 
+def label_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) -> np.ndarray:
+    """bool [R]: hairs the hair-label test ended shorter than noise.label_stub. The root
+    was kept because its fronto-parallel camera labels it hair; when most cameras that see
+    the hair's first millimetres do not, the root is on skin or background mislabelled."""
+    short = (np.asarray(count) - 1) * ls < cfg.label_stub
+    return short & (np.asarray(stop) == STOP_REASONS.index("hair_label"))
+
+
 def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:
     """Noise measure and removal (Eq. 10); hairs of a single point are dropped too (counts
     as trim_tips leaves them, where tips are trimmed)."""

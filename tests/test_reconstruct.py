@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.strands import STOP_REASONS, finish, noise_measure, noise_threshold, trim_tips
+from hairocl.strands import (STOP_REASONS, finish, label_stubs, noise_measure, noise_threshold,
+                             trim_tips)
 from hairocl.config import NoiseConfig
 from devices import DEVICE
 
@@ -42,6 +43,7 @@ def test_strands_keep_the_contract(result, tmp_path):
     rep = json.loads((out / "report.json").read_text())
     assert set(rep["seconds"]) == {"segment", "orientation", "volume", "roots", "growth", "noise"}
     assert rep["hairs_kept"] == H and "config" in rep and rep["device"]
+    assert 0 <= rep["hairs_off_hair"] <= rep["hairs_grown"] - H       # dropped, not kept
 
 
 @pytest.mark.slow
@@ -134,6 +136,18 @@ def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
     kept = got >= 2
     assert np.array_equal(s.root_index, np.nonzero(kept)[0])
     assert np.array_equal(s.point_count, got[kept])
+
+
+def test_label_stubs_are_the_short_hairs_the_hair_label_test_ended():
+    """noise.label_stub: a hair the hair-label test ended shorter than the limit is marked,
+    one that long or longer is not, nor a short hair any other rule ended; 0 marks none."""
+    Ls = 0.8e-3
+    stop = np.repeat(np.arange(len(STOP_REASONS)), 4).astype(np.int8)
+    count = np.tile(np.array([2, 12, 14, 40], np.int32), len(STOP_REASONS))  # 0.8 .. 31 mm
+    got = label_stubs(count, stop, NoiseConfig(label_stub=10e-3), Ls)
+    want = (stop == STOP_REASONS.index("hair_label")) & ((count - 1) * Ls < 10e-3)
+    assert np.array_equal(got, want) and got.sum() == 2      # 0.8 and 8.8 mm; 10.4 mm stays
+    assert not label_stubs(count, stop, NoiseConfig(label_stub=0.0), Ls).any()
 
 
 def test_static_capture(tmp_path):
