@@ -251,10 +251,13 @@ class GrowthConfig:
     out_tolerance: float = _p(0.0, "m", "a tip counts as out of the volume when ld is below minus "
                                         "this (0: the paper's ld < 0)", lo=0.0)
     stop_depth: float = _p(5e-3, "m", "band rule: stop when any frame is this far outside", lo=0.0)
-    hair_stop: float = _p(0.5, "1", "a tip also counts as out in a frame when fewer than this "
+    hair_stop: float = _p(0.4, "1", "a tip also counts as out in a frame when fewer than this "
                                     "share of the cameras seeing it label it hair (the hull holds "
                                     "the head and neck too: hairs ran on past their ends into "
-                                    "them); 0 turns the test off (the paper has none)", lo=0.0, hi=1.0)
+                                    "them); 0.4 keeps a tip two of five cameras call hair, where "
+                                    "keying takes hair for skin of a close colour (docs/"
+                                    "DECISIONS.md, \"The hair-label vote\"); 0 turns the test "
+                                    "off (the paper has none)", lo=0.0, hi=1.0)
     unobserved_stop: float = _p(0.8, "1", "stop a hair when, over the last unobserved_length, this "
                                           "share of its (segment, frame) tips had no observed "
                                           "orientation: past that it only extrapolates (hairs "

@@ -38,6 +38,9 @@ def test_paper_defaults():
     # stubs the hair-label test ended are dropped (docs/DECISIONS.md "Stubs the hair-label
     # test ended"): 10 mm, the issue's stub length; 0 keeps them as the paper would
     assert c.noise.label_stub == pytest.approx(10e-3) and c.noise.tip_trim == 0.0
+    # the hair-label vote keeps a tip two of five seeing cameras call hair (docs/DECISIONS.md,
+    # "The hair-label vote"); a majority (0.5) was the rule before
+    assert c.growth.hair_stop == pytest.approx(0.4)
 
 
 def test_toml_round_trip(tmp_path):

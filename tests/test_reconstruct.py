@@ -10,7 +10,7 @@ import pytest
 
 import hairocl
 from hairocl.strands import (STOP_REASONS, finish, label_stubs, noise_measure, noise_threshold,
-                             trim_tips)
+                             not_hair, trim_tips)
 from hairocl.config import NoiseConfig
 from devices import DEVICE
 
@@ -61,7 +61,9 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     F1 0.764, length 1.14, jitter 0.48 mm: the floors stay. Roots lower behind the face
     and 20° off it (third stop of 2026-12-17) measured P 0.676, R 0.846, F1 0.752,
     length 1.05, jitter 0.45 mm: this generator grows no hair past 95° from up, so the
-    roots added behind cost it precision; the floors stay (docs/DECISIONS.md)."""
+    roots added behind cost it precision; the floors stay (docs/DECISIONS.md). Stubs the
+    hair-label test ended dropped and its vote at 0.4 (fourth and fifth stops of 2026-12-17):
+    P 0.676, R 0.847, F1 0.752, length 1.06: the floors stay."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
@@ -113,6 +115,50 @@ def test_noise_measure_matches_eq10():
     noise = np.array([1.0, 2, 3, 4, 100])
     assert noise_threshold(noise, NoiseConfig()) == pytest.approx(3 + 3 * 1)
     assert noise_threshold(noise, NoiseConfig(threshold=7.0)) == 7.0
+
+
+class _PixelCamera:
+    """Projects a point to pixel (x, y) of its first two coordinates (the vote's geometry
+    does not matter here, only which label each camera reads)."""
+
+    def project(self, p: np.ndarray) -> np.ndarray:
+        return np.asarray(p)[:, :2]
+
+
+class _VoteVolume:
+    """The two things not_hair reads of a Volume: the cameras and their visibility bits."""
+
+    def __init__(self, vis: np.ndarray):
+        self.vis, self.cameras = vis, [_PixelCamera() for _ in range(vis.shape[1])]
+
+    def visible(self, points: np.ndarray, frame: int) -> np.ndarray:
+        return self.vis
+
+
+def test_hair_label_vote_counts_only_the_cameras_that_see_the_tip():
+    """growth.hair_stop: a tip is off hair when fewer than min_share of the cameras that see
+    it label it hair; a camera that does not see it has no vote, an unseen tip is never off
+    hair, and a tip that projects outside a camera's image reads not-hair there."""
+    rng = np.random.default_rng(7)
+    n, C, W = 400, 5, 8
+    vis = rng.random((n, C)) < 0.6
+    labels = rng.integers(0, 3, size=(C, 1, 1, W)).astype(np.uint8)     # 0 bg, 1 skin, 2 hair
+    x = rng.integers(-2, W + 2, size=n)                                   # some off the image
+    pts = np.stack([x, np.zeros(n), np.zeros(n)], -1).astype(float)[:, None]   # [n, F=1, 3]
+    inside = (x >= 0) & (x < W)
+    hair = np.array([[inside[i] and labels[j, 0, 0, x[i]] == 2 for j in range(C)] for i in range(n)])
+    seen = vis.sum(1)
+    for share in (0.3, 0.4, 0.5, 0.6):
+        got = not_hair(_VoteVolume(vis), labels, pts, share)[:, 0]
+        want = (seen > 0) & ((hair & vis).sum(1) / np.maximum(seen, 1) < share)
+        assert np.array_equal(got, want), share
+    assert not not_hair(_VoteVolume(np.zeros((n, C), bool)), labels, pts, 1.0).any()
+    # two of five seeing cameras say hair: off hair under a majority vote, kept at 0.4
+    one = np.array([[[1.0, 0, 0]]])
+    five = _VoteVolume(np.ones((1, C), bool))
+    two = np.zeros((C, 1, 1, W), np.uint8)
+    two[:2, 0, 0, 1] = 2
+    assert not_hair(five, two, one, 0.5)[0, 0] and not not_hair(five, two, one, 0.4)[0, 0]
 
 
 def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
