@@ -22,7 +22,7 @@ from .orientation import OrientationBank
 from .roots import Roots
 from .roots import roots as find_roots
 from .segment import segment
-from .strands import Strands, finish, grow, label_stubs, trim_tips
+from .strands import Strands, end_counts, finish, grow
 from .volume import Volume, carve
 
 
@@ -208,10 +208,8 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     t0 = time.perf_counter()
     off_hair = 0
     if stop is not None:
-        count = trim_tips(count, stop, config.noise, config.growth.segment_length)
-        drop = label_stubs(count, stop, config.noise, config.growth.segment_length)
+        count, drop = end_counts(count, stop, config.noise, config.growth.segment_length)
         off_hair = int(drop.sum())
-        count = np.where(drop, 1, count).astype(count.dtype)   # finish() drops 1-point hairs
     strands = finish(positions, count, config)
     strands.report["hairs_off_hair"] = off_hair
     strands.root_colours = view_colours(capture, positions, count, labels)

@@ -156,8 +156,11 @@ def load_all_strands(out: str | Path) -> Strands:
                                 f"files (run.keep_stages = true), or rerun hairocl reconstruct")
     with np.load(path) as z:
         positions, count = z["positions"], z["count"]
-    ls = float(kept.report.get("config", {}).get("growth", {}).get("segment_length",
-                                                                    GrowthConfig().segment_length))
+        stop = z["stop"] if "stop" in z.files else None
+    run = kept.report.get("config", {})
+    ls = float(run.get("growth", {}).get("segment_length", GrowthConfig().segment_length))
+    if stop is not None:
+        count, _ = end_counts(count, stop, run_noise(run.get("noise", {})), ls)
     noise = noise_measure(positions.astype(np.float64), count, ls).astype(np.float32)
     ok = count >= 2
     s = Strands(positions.astype(np.float32), count.astype(np.int32), noise,
@@ -403,6 +406,24 @@ def label_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
     the hair's first millimetres do not, the root is on skin or background mislabelled."""
     short = (np.asarray(count) - 1) * ls < cfg.label_stub
     return short & (np.asarray(stop) == STOP_REASONS.index("hair_label"))
+
+
+def end_counts(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The point counts Eq. 10 sees, and which hairs were stubs the hair-label test ended:
+    tips trimmed (noise.tip_trim), those stubs cut to one point, which finish() drops. One
+    rule for `reconstruct` and for `export --max-noise`, so that both keep the same hairs."""
+    count = trim_tips(count, stop, cfg, ls)
+    drop = label_stubs(count, stop, cfg, ls)
+    return np.where(drop, 1, count).astype(count.dtype), drop
+
+
+def run_noise(values: dict) -> NoiseConfig:
+    """The end rules a finished run used, from its report's [noise] section. A run from
+    before noise.label_stub existed kept its stubs: a missing value is 0, not today's
+    default."""
+    return NoiseConfig(tip_trim=float(values.get("tip_trim", 0.0)),
+                       label_stub=float(values.get("label_stub", 0.0)))
 
 
 def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:

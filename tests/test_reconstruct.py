@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.strands import (STOP_REASONS, finish, label_stubs, noise_measure, noise_threshold,
-                             not_hair, trim_tips)
+from hairocl.strands import (STOP_REASONS, end_counts, finish, label_stubs, noise_measure,
+                             noise_threshold, not_hair, run_noise, trim_tips)
 from hairocl.config import NoiseConfig
 from devices import DEVICE
 
@@ -194,6 +194,11 @@ def test_label_stubs_are_the_short_hairs_the_hair_label_test_ended():
     want = (stop == STOP_REASONS.index("hair_label")) & ((count - 1) * Ls < 10e-3)
     assert np.array_equal(got, want) and got.sum() == 2      # 0.8 and 8.8 mm; 10.4 mm stays
     assert not label_stubs(count, stop, NoiseConfig(label_stub=0.0), Ls).any()
+    # what reconstruct and export --max-noise both apply: the stubs cut to one point
+    ended, drop = end_counts(count, stop, NoiseConfig(label_stub=10e-3), Ls)
+    assert np.array_equal(drop, want) and np.array_equal(ended, np.where(want, 1, count))
+    # a result written before the parameter existed kept its stubs
+    assert run_noise({}).label_stub == 0.0 and run_noise({"label_stub": 0.01}).label_stub == 0.01
 
 
 def test_static_capture(tmp_path):
