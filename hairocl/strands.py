@@ -163,7 +163,7 @@ def load_all_strands(out: str | Path) -> Strands:
         count, _ = end_counts(count, stop, run_noise(run.get("noise", {})), ls)
     noise = noise_measure(positions.astype(np.float64), count, ls).astype(np.float32)
     ok = count >= 2
-    s = Strands(positions.astype(np.float32), count.astype(np.int32), noise,
+    s = Strands(past_count_nan(positions, count), count.astype(np.int32), noise,
                 np.arange(len(count), dtype=np.int32), dict(kept.report), kept.frame_numbers,
                 kept.fps, kept.up, kept.root_colours)
     s = s.select(ok)
@@ -426,16 +426,23 @@ def run_noise(values: dict) -> NoiseConfig:
                        label_stub=float(values.get("label_stub", 0.0)))
 
 
+def past_count_nan(positions: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """float32 [H, F, P, 3] with each hair's points past its count NaN, as the result's
+    contract has unused points (tips trim_tips took off are unused points)."""
+    past = np.arange(positions.shape[2])[None, :] >= np.asarray(count)[:, None]
+    return np.where(past[:, None, :, None], np.float32(np.nan), positions).astype(np.float32)
+
+
 def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:
     """Noise measure and removal (Eq. 10); hairs of a single point are dropped too (counts
-    as trim_tips leaves them, where tips are trimmed)."""
+    as trim_tips leaves them, where tips are trimmed: the points past them become NaN)."""
     cfg = config or Config()
     noise = noise_measure(positions.astype(np.float64), count, cfg.growth.segment_length)
     thr = noise_threshold(noise, cfg.noise, (count - 1) * cfg.growth.segment_length)
     keep = (noise <= thr) & (count >= 2)
     idx = np.nonzero(keep)[0]
     P = int(count[idx].max()) if len(idx) else 1
-    return Strands(positions[idx, :, :P].astype(np.float32), count[idx], noise[idx].astype(np.float32),
+    return Strands(past_count_nan(positions[idx, :, :P], count[idx]), count[idx], noise[idx].astype(np.float32),
                    idx.astype(np.int32), {"noise_threshold": thr, "hairs_grown": int(len(count)),
                                           "hairs_kept": int(len(idx)),
                                           "hairs_removed_noise": int(np.sum((noise > thr) & (count >= 2))),

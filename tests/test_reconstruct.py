@@ -182,6 +182,9 @@ def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
     kept = got >= 2
     assert np.array_equal(s.root_index, np.nonzero(kept)[0])
     assert np.array_equal(s.point_count, got[kept])
+    # the result's contract: a hair's points past its count are NaN, its own points are not
+    for h, c in enumerate(s.point_count):
+        assert np.isnan(s.positions[h, :, c:]).all() and np.isfinite(s.positions[h, :, :c]).all()
 
 
 def test_label_stubs_are_the_short_hairs_the_hair_label_test_ended():
