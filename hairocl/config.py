@@ -258,10 +258,12 @@ class GrowthConfig:
                                     "keying takes hair for skin of a close colour (docs/"
                                     "DECISIONS.md, \"The hair-label vote\"); 0 turns the test "
                                     "off (the paper has none)", lo=0.0, hi=1.0)
-    unobserved_stop: float = _p(0.8, "1", "stop a hair when, over the last unobserved_length, this "
+    unobserved_stop: float = _p(0.9, "1", "stop a hair when, over the last unobserved_length, this "
                                           "share of its (segment, frame) tips had no observed "
                                           "orientation: past that it only extrapolates (hairs "
-                                          "ran on past their ends); 1.01 turns it off (the paper)", lo=0.0, hi=2.0)
+                                          "ran on past their ends; 0.9 since the fifth stop of 2026-12-17, "
+                                          "docs/DECISIONS.md \"The hair-label vote\"); 1.01 turns it "
+                                          "off (the paper)", lo=0.0, hi=2.0)
     unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule", gt=0.0)
     hair_stop_every: int = _p(2, "segments", "how often the hair-label test runs (it costs a "
                                              "projection per camera on the host)", lo=1)

@@ -41,6 +41,8 @@ def test_paper_defaults():
     # the hair-label vote keeps a tip two of five seeing cameras call hair (docs/DECISIONS.md,
     # "The hair-label vote"); a majority (0.5) was the rule before
     assert c.growth.hair_stop == pytest.approx(0.4)
+    # the unobserved stop fires at 90% unobserved over its window (80% before; same section)
+    assert c.growth.unobserved_stop == pytest.approx(0.9)
 
 
 def test_toml_round_trip(tmp_path):

@@ -63,7 +63,8 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     length 1.05, jitter 0.45 mm: this generator grows no hair past 95° from up, so the
     roots added behind cost it precision; the floors stay (docs/DECISIONS.md). Stubs the
     hair-label test ended dropped and its vote at 0.4 (fourth and fifth stops of 2026-12-17):
-    P 0.676, R 0.847, F1 0.752, length 1.06: the floors stay."""
+    P 0.676, R 0.847, F1 0.752, length 1.06; the unobserved stop at 0.9 (same stop):
+    P 0.672, R 0.848, F1 0.750, length 1.08: the floors stay."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
