@@ -429,8 +429,10 @@ def run_noise(values: dict) -> NoiseConfig:
 def past_count_nan(positions: np.ndarray, count: np.ndarray) -> np.ndarray:
     """float32 [H, F, P, 3] with each hair's points past its count NaN, as the result's
     contract has unused points (tips trim_tips took off are unused points)."""
-    past = np.arange(positions.shape[2])[None, :] >= np.asarray(count)[:, None]
-    return np.where(past[:, None, :, None], np.float32(np.nan), positions).astype(np.float32)
+    out = positions.astype(np.float32)                         # one copy, NaN set in place
+    past = np.arange(out.shape[2])[None, :] >= np.asarray(count)[:, None]
+    out[np.broadcast_to(past[:, None, :], out.shape[:3])] = np.nan
+    return out
 
 
 def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = None) -> Strands:
