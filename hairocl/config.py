@@ -189,6 +189,13 @@ class RootsConfig:
                                                "inferred): 120 over the quick set, "
                                                "docs/DECISIONS.md 'Roots behind and beside the "
                                                "face'", lo=0.0, hi=180.0)
+    beyond_cap: float = _p(1.2, "1", "on a whole head, a candidate below the cap (and off the "
+                                     "face) that its camera labels hair is a root too where "
+                                     "the hull over it is as thick as the cap's median within "
+                                     "this factor either way: short hair low on the head, not "
+                                     "hanging hair over bare skin (thicker) nor skin keyed as "
+                                     "hair (thinner) (docs/DECISIONS.md, 'Where the hairline "
+                                     "lies'); 0: the cap alone", lo=0.0)
     face_exclusion: float = _p(20.0, "deg", "no roots within this angle of the face direction, "
                                             "below the brow (ALGORITHM.md's 60° and the 40° "
                                             "after it left out the temples, where hair that "

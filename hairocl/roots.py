@@ -3,14 +3,15 @@
 Saff-Kuijlaars directions from a centre inside the scalp; a ray along each meets the
 scalp mesh (embree) at a candidate root. It is kept inside the scalp region and where
 the hair mask of its most fronto-parallel camera (the one facing it most squarely) says
-hair in frame 0. The initial direction is the observed orientation at the root (Eq. 1-2)
+hair in frame 0; on a whole head, also below the scalp cap where the hull over it is as
+thick as over the cap (hair grown low on the head, not hanging over bare skin). The initial direction is the observed orientation at the root (Eq. 1-2)
 where there is one, signed like the paper's heuristic and kept out of the scalp; else the
 heuristic about the capture's up axis. Roots are fixed to the scalp, taken from frame 0.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -87,6 +88,43 @@ def scalp_region(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
         below_brow = np.degrees(np.arcsin(np.clip(d @ up, -1, 1))) < cfg.brow_elevation
         keep &= ~((to_face < cfg.face_exclusion) & below_brow)
     return keep
+
+
+def hull_thickness(volume, points: np.ndarray, normals: np.ndarray, frame: int = 0
+                   ) -> np.ndarray:
+    """Per point on the head: how far along its outward normal the hull of `frame` reaches
+    (m; 0 where the point is already outside), stepped at the voxel size."""
+    step = float(volume.voxel_size)
+    reach = float(np.max(np.array(volume.grid.shape) * step))
+    out = np.zeros(len(points))
+    going = np.ones(len(points), bool)
+    for s in np.arange(0.0, reach, step):
+        if not going.any():
+            break
+        going &= volume.ld(points + s * normals, frame) > 0
+        out[going] = s
+    return out
+
+
+def beyond_cap(volume, locs: np.ndarray, normals: np.ndarray, hair: np.ndarray,
+               in_cap: np.ndarray, centre: np.ndarray, up: np.ndarray,
+               face: np.ndarray | None, cfg: RootsConfig) -> np.ndarray:
+    """Candidates below the whole head's cap that are scalp all the same: labelled hair, off
+    the face, and under a hull as thick as the cap's median within a factor roots.beyond_cap
+    either way. Short hair growing low on the head (a nape, a groom down the back) keeps the
+    hull there as thick as on the crown; hanging hair over bare skin (the neck, below the
+    ears) makes it far thicker, and there a hair mask cannot tell skin from scalp; skin
+    that the keying took for hair has next to no hull over it."""
+    everywhere = replace(cfg, scalp_polar_max=180.0, scalp_polar_back=180.0)
+    cand = hair & ~in_cap & scalp_region(locs, centre, up, face, everywhere, True)
+    if not cand.any():
+        return cand
+    crown = np.median(hull_thickness(volume, locs[in_cap], normals[in_cap]))
+    out = np.zeros(len(locs), bool)
+    idx = np.flatnonzero(cand)
+    t = hull_thickness(volume, locs[idx], normals[idx])
+    out[idx] = (t <= cfg.beyond_cap * crown) & (t * cfg.beyond_cap >= crown)
+    return out
 
 
 CRANIUM_TOP = 0.08   # m: a whole head's centre is the sphere through its top this deep
@@ -228,6 +266,8 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         face = infer_face(locs, centre, up, label == SKIN)
     keep = scalp_region(locs, centre, up, face, cfg, whole_head)
     keep &= hair | ((cam_of < 0) & cfg.unfaced)
+    if whole_head and volume is not None and cfg.beyond_cap > 0 and keep.any():
+        keep |= beyond_cap(volume, locs, normals, hair, keep, centre, up, face, cfg)
     sp = sphere[ray_idx][keep]
     pos, nrm = locs[keep], normals[keep]
     dirs = heuristic_directions(sp, up, face)

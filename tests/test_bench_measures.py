@@ -62,3 +62,24 @@ def test_ray_depth_is_the_shallowest_view_behind_the_front():
     assert np.allclose(got, want, rtol=0, atol=1e-6)
     assert not np.allclose(got, ray_depth(SimpleNamespace(**{**vars(vol), "depth_maps": [
         [np.full((45, 67), f, np.float32) for f in fronts[::-1]]]}), pts, 0), atol=1e-3)
+
+
+def test_hairline_bands_count_and_measure_what_falls_in_them():
+    """bench.hairline's band table: each band counts the candidates and true roots whose
+    polar angle falls in it (the last band closed at 180 deg), and gives the candidates'
+    median distance to a true root and their share within 5 mm."""
+    from bench.hairline import NEAR, band_table, polar_deg
+    up = np.array([0.0, 0.0, 1.0])
+    pts = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 0, -1.0], [1.0, 0, 1.0]])
+    assert np.allclose(polar_deg(pts + 2.0, np.full(3, 2.0), up), [0, 90, 180, 45])
+    rng = np.random.default_rng(5)
+    cp = np.concatenate([rng.uniform(0, 30, 50), rng.uniform(30, 60, 40), [180.0]])
+    gap = np.concatenate([rng.uniform(0, 0.004, 50), rng.uniform(0.02, 0.03, 40), [0.1]])
+    tp = rng.uniform(0, 30, 70)
+    rows = {tuple(r["polar_deg"]): r for r in band_table(cp, gap, tp, width=30)}
+    assert set(rows) == {(0.0, 30.0), (30.0, 60.0), (150.0, 180.0)}
+    a, b, c = rows[(0.0, 30.0)], rows[(30.0, 60.0)], rows[(150.0, 180.0)]
+    assert (a["candidates"], a["true_roots"], b["candidates"], b["true_roots"]) == (50, 70, 40, 0)
+    assert a["near_share"] == 1.0 and b["near_share"] == 0.0 and c["candidates"] == 1
+    assert np.isclose(b["gap_mm"], round(np.median(gap[50:90]) * 1e3, 1))
+    assert a["gap_mm"] < NEAR * 1e3 < b["gap_mm"]

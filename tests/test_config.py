@@ -35,6 +35,9 @@ def test_paper_defaults():
     # 100° from up beside the face, 120° behind it; no roots within 20° of the face
     r = c.roots
     assert (r.scalp_polar_max, r.scalp_polar_back, r.face_exclusion) == (100.0, 120.0, 20.0)
+    # below that cap, roots where the hull is at most 1.2x as thick as over the cap
+    # (docs/DECISIONS.md "Where the hairline lies"); 0 is the cap alone
+    assert r.beyond_cap == pytest.approx(1.2)
     # stubs the hair-label test ended are dropped (docs/DECISIONS.md "Stubs the hair-label
     # test ended"): 10 mm, the issue's stub length; 0 keeps them as the paper would
     assert c.noise.label_stub == pytest.approx(10e-3) and c.noise.tip_trim == 0.0

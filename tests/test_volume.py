@@ -3,6 +3,8 @@ visibility vs ray casts, roots vs ground truth, bad input."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -176,6 +178,63 @@ def test_the_scalp_region_reaches_lower_behind_the_face():
     assert not region(at(128, 180), None)                             # no face: the plain cap
     tilted = np.array([0.0, -np.cos(0.5), -np.sin(0.5)])              # a face looking down
     assert region(at(128, 180), tilted) and not region(at(102, 90), tilted)
+
+
+class _ShellVolume:
+    """A hull that is a shell about a unit-radius head at the origin, its outer radius
+    1 + thin above the equator (z > 0) and 1 + thick below it: ld, exact."""
+
+    voxel_size = 0.01
+
+    def __init__(self, thin: float, thick: float):
+        self.thin, self.thick = thin, thick
+        self.grid = type("G", (), {"shape": (400, 400, 400)})()
+
+    def ld(self, points, frame):
+        p = np.asarray(points, float)
+        outer = np.where(p[..., 2] > 0, 1 + self.thin, 1 + self.thick)
+        return outer - np.linalg.norm(p, axis=-1)
+
+
+def test_hull_thickness_steps_out_along_the_normal():
+    """hull_thickness: the distance along the outward normal to where the hull ends, to
+    within a step (the voxel size), and 0 where the point is outside already."""
+    from hairocl.roots import hull_thickness
+    vol = _ShellVolume(0.2, 0.55)
+    rng = np.random.default_rng(8)
+    n = rng.normal(size=(300, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[:, 2] = np.where(np.abs(n[:, 2]) < 0.2, 0.5, n[:, 2])     # away from the step at z = 0
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    got = hull_thickness(vol, n * 1.0, n)
+    want = np.where(n[:, 2] > 0, 0.2, 0.55)
+    assert np.all(got <= want + 1e-9) and np.all(got >= want - vol.voxel_size - 1e-9)
+    assert np.all(hull_thickness(vol, n * 2.0, n) == 0)
+
+
+def test_roots_below_the_cap_need_a_hull_as_thin_as_the_crowns():
+    """roots.beyond_cap: a hair-labelled candidate below the whole head's cap is kept where
+    the hull over it is as thick as the cap's median within a factor beyond_cap (1.2)
+    either way, never on the face, never where the label is not hair; inside the cap
+    nothing changes."""
+    from hairocl.roots import beyond_cap
+    up, face = np.array([0.0, 0, 1]), np.array([0.0, -1, 0])
+    pts = saff_kuijlaars(2000)
+    cfg = Config().roots
+    in_cap = scalp_region(pts, np.zeros(3), up, None, cfg, True)
+    hair = np.random.default_rng(9).random(len(pts)) < 0.8
+    below = (pts[:, 2] < -0.05) & ~in_cap
+    for thick, kept in ((0.22, True), (0.18, True), (0.5, False), (0.1, False)):  # crown 0.2
+        vol = _ShellVolume(0.2, thick)
+        got = beyond_cap(vol, pts, pts, hair, in_cap & hair, np.zeros(3), up, face, cfg)
+        assert not np.any(got & (in_cap | ~hair))
+        off_face = scalp_region(pts, np.zeros(3), up, face,
+                                dataclasses.replace(cfg, scalp_polar_max=180.0,
+                                                    scalp_polar_back=180.0), True)
+        assert not np.any(got & ~off_face)
+        want = below & hair & off_face
+        assert np.array_equal(got[below], want[below]) if kept else not got[below].any()
+        assert want[below].sum() > 50
 
 
 def test_observed_root_directions(small_volume, small_capture_dir):
