@@ -3,7 +3,7 @@
 
 For a capture with ground truth (its true masks are used when it has them beside it), by
 bands of polar angle from up about the head centre the roots use (`hairocl.roots.
-head_centre`): how many true roots lie in the band, and how many candidate roots the
+root_centre`): how many true roots lie in the band, and how many candidate roots the
 whole mesh would give there (every Saff-Kuijlaars ray hit whose most fronto-parallel
 camera labels it hair, the scalp region ignored), with their median distance to the
 nearest true root and the share within 5 mm. A band whose candidates lie within a few mm
@@ -56,7 +56,7 @@ def hairline(capture_path: Path, width: float = 10.0) -> dict:
     """The band table of one capture, with its true roots' polar percentiles."""
     from scipy.spatial import cKDTree
     import hairocl
-    from hairocl.roots import head_centre, roots
+    from hairocl.roots import root_centre, roots
     from hairocl.segment import segment
     cap = hairocl.load_capture(capture_path)
     if cap.mask_paths is None:           # keyed: the labels come from the true masks
@@ -70,9 +70,7 @@ def hairline(capture_path: Path, width: float = 10.0) -> dict:
                                                   "roots.scalp_polar_back=180"])
     cand = roots(cap, None, segment(cap), everywhere).positions
     up = np.asarray(cap.up, np.float64) / np.linalg.norm(cap.up)
-    centre = cap.scalp_centre if cap.scalp_centre is not None else \
-        (head_centre(cap.scalp, up) if cap.scalp_kind == "head"
-         else np.asarray(cap.scalp.bounding_sphere.primitive.center))
+    centre = root_centre(cap, up)
     gap = cKDTree(tr).query(cand)[0] if len(cand) else np.zeros(0)
     tp = polar_deg(tr, centre, up)
     return {"capture": str(capture_path), "scalp_kind": cap.scalp_kind,

@@ -4,9 +4,10 @@ Saff-Kuijlaars directions from a centre inside the scalp; a ray along each meets
 scalp mesh (embree) at a candidate root. It is kept inside the scalp region and where
 the hair mask of its most fronto-parallel camera (the one facing it most squarely) says
 hair in frame 0; on a whole head, also below the scalp cap where the hull over it is as
-thick as over the cap (hair grown low on the head, not hanging over bare skin). The initial direction is the observed orientation at the root (Eq. 1-2)
-where there is one, signed like the paper's heuristic and kept out of the scalp; else the
-heuristic about the capture's up axis. Roots are fixed to the scalp, taken from frame 0.
+thick as over the cap (hair grown low on the head, not hanging over bare skin). The
+initial direction is the observed orientation at the root (Eq. 1-2) where there is one,
+signed like the paper's heuristic and kept out of the scalp; else the heuristic about the
+capture's up axis. Roots are fixed to the scalp, taken from frame 0.
 """
 
 from __future__ import annotations
@@ -97,11 +98,11 @@ def hull_thickness(volume, points: np.ndarray, normals: np.ndarray, frame: int =
     step = float(volume.voxel_size)
     reach = float(np.max(np.array(volume.grid.shape) * step))
     out = np.zeros(len(points))
-    going = np.ones(len(points), bool)
+    going = np.arange(len(points))
     for s in np.arange(0.0, reach, step):
-        if not going.any():
+        going = going[volume.ld(points[going] + s * normals[going], frame) > 0]
+        if len(going) == 0:
             break
-        going &= volume.ld(points + s * normals, frame) > 0
         out[going] = s
     return out
 
@@ -119,12 +120,11 @@ def beyond_cap(volume, locs: np.ndarray, normals: np.ndarray, hair: np.ndarray,
     cand = hair & ~in_cap & scalp_region(locs, centre, up, face, everywhere, True)
     if not cand.any():
         return cand
-    crown = np.median(hull_thickness(volume, locs[in_cap], normals[in_cap]))
-    out = np.zeros(len(locs), bool)
-    idx = np.flatnonzero(cand)
-    t = hull_thickness(volume, locs[idx], normals[idx])
-    out[idx] = (t <= cfg.beyond_cap * crown) & (t * cfg.beyond_cap >= crown)
-    return out
+    t = np.zeros(len(locs))
+    pick = in_cap | cand
+    t[pick] = hull_thickness(volume, locs[pick], normals[pick])
+    crown = np.median(t[in_cap])
+    return cand & (t <= cfg.beyond_cap * crown) & (t * cfg.beyond_cap >= crown)
 
 
 CRANIUM_TOP = 0.08   # m: a whole head's centre is the sphere through its top this deep
@@ -147,6 +147,16 @@ def head_centre(mesh, up: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(c)) or r <= 0 or np.any(c < lo) or np.any(c > hi):
         return np.asarray(mesh.bounding_sphere.primitive.center)
     return c
+
+
+def root_centre(capture: Capture, up: np.ndarray) -> np.ndarray:
+    """Where the root rays start: the capture's scalp_centre, else a whole head's cranium
+    centre, else the scalp mesh's bounding-sphere centre."""
+    if capture.scalp_centre is not None:
+        return np.asarray(capture.scalp_centre)
+    if capture.scalp_kind == "head":
+        return head_centre(capture.scalp, up)
+    return np.asarray(capture.scalp.bounding_sphere.primitive.center)
 
 
 FACE_MIN_SKIN = 0.01   # share of candidate roots that must show skin to infer a face direction
@@ -222,12 +232,7 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
     mesh = capture.scalp
     up = capture.up / np.linalg.norm(capture.up)
     whole_head = capture.scalp_kind == "head"
-    if capture.scalp_centre is not None:
-        centre = capture.scalp_centre
-    elif whole_head:
-        centre = head_centre(mesh, up)
-    else:
-        centre = np.asarray(mesh.bounding_sphere.primitive.center)
+    centre = root_centre(capture, up)
     R = _frame(up, capture.face)
     sphere = saff_kuijlaars(cfg.count) @ R          # z of the construction along up
     origins = np.broadcast_to(centre, sphere.shape)
