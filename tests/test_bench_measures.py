@@ -83,3 +83,36 @@ def test_hairline_bands_count_and_measure_what_falls_in_them():
     assert a["near_share"] == 1.0 and b["near_share"] == 0.0 and c["candidates"] == 1
     assert np.isclose(b["gap_mm"], round(np.median(gap[50:90]) * 1e3, 1))
     assert a["gap_mm"] < NEAR * 1e3 < b["gap_mm"]
+
+
+def test_where_lost_bands_precision_along_a_hair_and_says_which_way_it_strays():
+    """bench.where_lost on a hair that follows a true line for 20 mm and then runs 5 mm in
+    front of it (towards the camera): precision by arc length from the root and from the
+    tip, the misplaced share and distance, and the offset along the line of sight with the
+    true hair behind; a hair crossing the truth at right angles is the wrong direction."""
+    from bench.where_lost import arc_lengths, where_lost
+    assert np.allclose(np.array(arc_lengths(np.array([0, 0, 0, 2, 2]), 1e-3)) * 1e3,
+                       [[0, 1, 2, 0, 1], [2, 1, 0, 1, 0]])
+    x = np.arange(-50, 100) * 1e-3
+    true_pts = np.stack([x, np.zeros_like(x), np.zeros_like(x)], 1)
+    true_tan = np.tile([1.0, 0, 0], (len(x), 1))
+    i = np.arange(40)
+    ours = np.stack([i * 1e-3, np.zeros(40), np.where(i < 20, 0.0, -5e-3)], 1)
+    cross = np.stack([np.full(5, 0.07), (np.arange(5) - 2) * 1e-3, np.zeros(5)], 1)
+    pts = np.concatenate([ours, cross])
+    tan = np.concatenate([np.tile([1.0, 0, 0], (40, 1)), np.tile([0, 1.0, 0], (5, 1))])
+    owner = np.r_[np.zeros(40, int), np.ones(5, int)]
+    got = where_lost(pts, tan, owner, true_pts, true_tan, np.array([[0.02, 0, -1.0]]), 1e-3)
+    assert got["points"] == 45 and np.isclose(got["precision"], 20 / 45, atol=1e-4)
+    root = {tuple(r["mm"]): r for r in got["from_root"]}
+    assert np.isclose(root[(0, 10)]["precision"], 10 / 15, atol=1e-4)   # the crossing hair's 5
+    assert np.isclose(root[(10, 30)]["precision"], 0.5) and root[(30, 60)]["precision"] == 0
+    tip = {tuple(r["mm"]): r for r in got["from_tip"]}
+    assert tip[(30, 60)]["precision"] == 1 and np.isclose(tip[(0, 10)]["precision"], 0)
+    assert np.isclose(got["wrong_direction_share"], 5 / 45, atol=1e-4)
+    assert np.isclose(got["misplaced_share"], 20 / 45, atol=1e-4)
+    assert np.isclose(got["misplaced_median_mm"], 5.0)
+    off = got["misplaced_offsets"]
+    assert off["points"] == 20 and off["behind_share"] == 1.0 and off["view_cos_median"] > 0.99
+    ahead = where_lost(pts, tan, owner, true_pts, true_tan, np.array([[0.02, 0, 1.0]]), 1e-3)
+    assert ahead["misplaced_offsets"]["behind_share"] == 0.0
