@@ -7,7 +7,9 @@ run: ``hairocl evaluate``'s keys (``f1@3mm,30deg``, ``length_ratio``, ...) plus
 ``capture``, ``groom``, ``look``, ``masks_given``, ``stub_share``,
 ``orientation_error_deg``, ``keying_hair_iou`` and ``stop_reasons`` (and, to say which
 stage costs what: ``observed_share``, ``observed_error_deg`` and ``seen_hull_depth_mm``,
-Eq. 1-2 read at true hair points; see ``observer_error``). Then a table, the
+Eq. 1-2 read at true hair points; see ``observer_error``; and where the result's
+precision goes: ``precision_first_10mm``, ``wrong_direction_share``, ``misplaced_share``
+and ``misplaced_in_front_share``, from ``bench.where_lost``). Then a table, the
 worst capture first. Captures are made once under ``--work`` and reused.
 """
 
@@ -204,11 +206,13 @@ def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
     with np.load(out / "stages" / "volume.npz") as z:
         volume = Volume.from_arrays(dict(z), truth.cameras)
     observer = observer_error(truth, volume, theta, conf, cfg, device)
+    from bench.where_lost import measure_strands, summary
+    lost = summary(measure_strands(strands, truth))
     rep = strands.report
     rec = {"capture": path.name, "groom": groom, "look": look, "masks_given": masks_given,
            **{k: v for k, v in res.items() if not k.startswith(("drift", "motion", "jitter"))},
            "stub_share": rep.get("stub_share"), "orientation_error_deg": med,
-           "orientation_error_confident_deg": med_conf, **observer,
+           "orientation_error_confident_deg": med_conf, **observer, **lost,
            "keying_hair_iou": 1.0 if masks_given else hair_iou(labels, truth),
            "stop_reasons": rep.get("stop_reasons"), "roots": rep.get("roots"),
            "seconds": seconds, "overrides": list(overrides)}

@@ -94,19 +94,32 @@ def where_lost(rec_pts: np.ndarray, rec_tan: np.ndarray, owner: np.ndarray,
             "misplaced_offsets": offsets(rec_pts[stray], true_pts[nn[stray]], centres)}
 
 
+def measure_strands(strands, capture) -> dict:
+    """where_lost for frame 0 of strands against a capture's ground truth."""
+    from hairocl.evaluate import SPACING, _points
+    gt = capture.groundtruth()
+    if gt is None:
+        raise SystemExit(f"{capture.path}: no groundtruth/strands.npz to measure against")
+    gp, gtan, _ = _points(np.asarray(gt["positions"][:, 0], np.float64))
+    rp, rtan, owner = _points(strands.positions[:, 0].astype(np.float64), strands.point_count)
+    centres = np.array([cam.center for cam in capture.cameras])
+    return where_lost(rp, rtan, owner, gp, gtan, centres, SPACING)
+
+
+def summary(measures: dict) -> dict:
+    """The few keys of where_lost that `python -m bench accuracy` writes on every line."""
+    first = next((r for r in measures["from_root"] if r["mm"][0] == 0), None)
+    return {"precision_first_10mm": first["precision"] if first else None,
+            "wrong_direction_share": measures["wrong_direction_share"],
+            "misplaced_share": measures["misplaced_share"],
+            "misplaced_in_front_share": measures["misplaced_offsets"]["behind_share"]}
+
+
 def measure(capture_path: Path, result_path: Path) -> dict:
     """where_lost for frame 0 of a result folder against its capture's ground truth."""
     import hairocl
-    from hairocl.evaluate import SPACING, _points
     cap = hairocl.load_capture(capture_path)
-    gt = cap.groundtruth()
-    if gt is None:
-        raise SystemExit(f"{capture_path}: no groundtruth/strands.npz to measure against")
-    strands = hairocl.load_strands(result_path)
-    gp, gtan, _ = _points(np.asarray(gt["positions"][:, 0], np.float64))
-    rp, rtan, owner = _points(strands.positions[:, 0].astype(np.float64), strands.point_count)
-    centres = np.array([cam.center for cam in cap.cameras])
-    out = where_lost(rp, rtan, owner, gp, gtan, centres, SPACING)
+    out = measure_strands(hairocl.load_strands(result_path), cap)
     return {"capture": cap.name, "result": str(result_path), **out}
 
 
