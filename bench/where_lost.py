@@ -59,7 +59,7 @@ def offsets(points: np.ndarray, nearest: np.ndarray, centres: np.ndarray) -> dic
     the cameras' mean centre than their point (the point lies in front of the hair)."""
     if len(points) == 0:
         return {"points": 0, "view_cos_median": None, "view_cos_over_0.7": None,
-                "behind_share": None}
+                "in_front_share": None}
     v = nearest - points
     v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
     sight = points - np.mean(centres, axis=0)
@@ -67,7 +67,7 @@ def offsets(points: np.ndarray, nearest: np.ndarray, centres: np.ndarray) -> dic
     c = np.sum(v * sight, axis=1)
     return {"points": int(len(points)), "view_cos_median": round(float(np.median(np.abs(c))), 3),
             "view_cos_over_0.7": round(float(np.mean(np.abs(c) > 0.7)), 3),
-            "behind_share": round(float(np.mean(c > 0)), 3)}
+            "in_front_share": round(float(np.mean(c > 0)), 3)}
 
 
 def where_lost(rec_pts: np.ndarray, rec_tan: np.ndarray, owner: np.ndarray,
@@ -99,7 +99,7 @@ def measure_strands(strands, capture) -> dict:
     from hairocl.evaluate import SPACING, _points
     gt = capture.groundtruth()
     if gt is None:
-        raise SystemExit(f"{capture.path}: no groundtruth/strands.npz to measure against")
+        raise ValueError(f"{capture.path}: no groundtruth/strands.npz to measure against")
     gp, gtan, _ = _points(np.asarray(gt["positions"][:, 0], np.float64))
     rp, rtan, owner = _points(strands.positions[:, 0].astype(np.float64), strands.point_count)
     centres = np.array([cam.center for cam in capture.cameras])
@@ -112,7 +112,7 @@ def summary(measures: dict) -> dict:
     return {"precision_first_10mm": first["precision"] if first else None,
             "wrong_direction_share": measures["wrong_direction_share"],
             "misplaced_share": measures["misplaced_share"],
-            "misplaced_in_front_share": measures["misplaced_offsets"]["behind_share"]}
+            "misplaced_in_front_share": measures["misplaced_offsets"]["in_front_share"]}
 
 
 def measure(capture_path: Path, result_path: Path) -> dict:
@@ -129,7 +129,11 @@ def main(argv=None) -> int:
     ap.add_argument("result", type=Path)
     ap.add_argument("--json", type=Path, help="also write the measures here")
     a = ap.parse_args(argv)
-    out = measure(a.capture, a.result)
+    try:
+        out = measure(a.capture, a.result)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"bench.where_lost: {exc}", file=sys.stderr)
+        return 2
     text = json.dumps(out, indent=1)
     print(text)
     if a.json:

@@ -113,9 +113,9 @@ def test_where_lost_bands_precision_along_a_hair_and_says_which_way_it_strays():
     assert np.isclose(got["misplaced_share"], 20 / 45, atol=1e-4)
     assert np.isclose(got["misplaced_median_mm"], 5.0)
     off = got["misplaced_offsets"]
-    assert off["points"] == 20 and off["behind_share"] == 1.0 and off["view_cos_median"] > 0.99
+    assert off["points"] == 20 and off["in_front_share"] == 1.0 and off["view_cos_median"] > 0.99
     ahead = where_lost(pts, tan, owner, true_pts, true_tan, np.array([[0.02, 0, 1.0]]), 1e-3)
-    assert ahead["misplaced_offsets"]["behind_share"] == 0.0
+    assert ahead["misplaced_offsets"]["in_front_share"] == 0.0
     from bench.where_lost import summary
     assert summary(got) == {"precision_first_10mm": root[(0, 10)]["precision"],
                             "wrong_direction_share": got["wrong_direction_share"],
