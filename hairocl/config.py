@@ -233,7 +233,10 @@ class GrowthConfig:
     a2: float = _p(3e-3, "m", "E_B^S ramp start", gt=0.0)
     b1: float = _p(0.0, "m", "E_B^H ramp: full penalty at lh = b1", lo=0.0)
     b2: float = _p(1.5e-3, "m", "E_B^H ramp start (ALGORITHM.md: 3 mm); 1.5 mm at E_B^H's "
-                               "weight 5 raised F1 on 14 of 16 quick-set runs (docs/DECISIONS.md)",
+                               "weight 5 raised F1 on 14 of 16 quick-set runs (docs/DECISIONS.md); "
+                               "0.75, 1.1 and 8 mm measured later: ruby, whose hair rests on its "
+                               "bust, gains at less lift, the grooms that rise off the head lose "
+                               "(docs/DECISIONS.md, 'Where precision is lost along a hair')",
                    gt=0.0)
     depth_free: float = _p(0.0, "m", "E_B^D (not in the paper): tips deeper than this inside "
                                      "the hull are pushed out towards the seen layer; 0 (the "
