@@ -243,8 +243,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="set_name", choices=sorted(SETS), default="quick")
     ap.add_argument("--jsonl", type=Path, help="append one JSON line per run here")
     ap.add_argument("--work", type=Path, default=Path("/tmp/hairocl-accuracy"))
-    ap.add_argument("--grooms", help="comma-separated subset of the set's grooms")
-    ap.add_argument("--looks", help="comma-separated subset of the set's looks")
+    ap.add_argument("--grooms", help="comma-separated grooms (default: the set's); any of "
+                                     + ", ".join(GROOMS) + ", at the set's rig")
+    ap.add_argument("--looks", help="comma-separated looks (default: the set's)")
     ap.add_argument("--masks", choices=("both", "keyed", "given"), default="both")
     ap.add_argument("--set-param", dest="overrides", action="append", default=[],
                     help="section.key=value for every run (an ablation row), repeatable")
@@ -259,6 +260,11 @@ def main(argv=None) -> int:
         return 2
     grooms = a.grooms.split(",") if a.grooms else list(s["grooms"])
     looks = a.looks.split(",") if a.looks else list(s["looks"])
+    unknown = [g for g in grooms if g not in GROOMS]
+    if unknown:
+        print(f"--grooms: no groom {', '.join(unknown)} (known: {', '.join(GROOMS)})",
+              file=sys.stderr)
+        return 2
     modes = {"both": (False, True), "keyed": (False,), "given": (True,)}[a.masks]
     a.work.mkdir(parents=True, exist_ok=True)
     recs = []
