@@ -26,6 +26,7 @@ import numpy as np
 
 ROOT_BANDS_MM = (0, 10, 30, 60, 100, 150, 300, 10_000)
 TIP_BANDS_MM = (0, 10, 30, 60, 10_000)
+MATCH = (3e-3, 30.0)   # (m, deg): the threshold evaluate's F1 at (3 mm, 30 deg) uses
 FAR_MM = 20.0     # misplaced points farther than this from any true hair are not described
 
 
@@ -74,13 +75,13 @@ def where_lost(rec_pts: np.ndarray, rec_tan: np.ndarray, owner: np.ndarray,
                true_pts: np.ndarray, true_tan: np.ndarray, centres: np.ndarray,
                spacing: float) -> dict:
     """The measures above for resampled result points (with hair index owner) against
-    resampled true points, at (3 mm, 30 deg)."""
+    resampled true points, at MATCH."""
     from scipy.spatial import cKDTree
     from hairocl.evaluate import _matched
     tree = cKDTree(true_pts)
-    matched = _matched(rec_pts, rec_tan, tree, true_tan, thresholds=((3e-3, 30.0),))[0]
+    matched = _matched(rec_pts, rec_tan, tree, true_tan, thresholds=(MATCH,))[0]
     dist, nn = tree.query(rec_pts, workers=-1) if len(rec_pts) else (np.zeros(0), np.zeros(0, int))
-    near = dist <= 3e-3
+    near = dist <= MATCH[0]
     s_root, s_tip = arc_lengths(owner, spacing)
     stray = ~near & (dist <= FAR_MM * 1e-3)
     n = max(len(rec_pts), 1)

@@ -12,7 +12,7 @@ capture's up axis. Roots are fixed to the scalp, taken from frame 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -83,12 +83,20 @@ def scalp_region(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
         cos_az = (h @ fh) / np.maximum(np.linalg.norm(h, axis=1) * np.linalg.norm(fh), 1e-12)
         behind = np.clip(-cos_az, 0.0, 1.0)
         limit += (cfg.scalp_polar_back - cfg.scalp_polar_max) * behind
-    keep = polar <= limit
-    if face is not None:
-        to_face = np.degrees(np.arccos(np.clip(d @ face, -1, 1)))
-        below_brow = np.degrees(np.arcsin(np.clip(d @ up, -1, 1))) < cfg.brow_elevation
-        keep &= ~((to_face < cfg.face_exclusion) & below_brow)
-    return keep
+    return (polar <= limit) & ~on_face(points, centre, up, face, cfg)
+
+
+def on_face(points: np.ndarray, centre: np.ndarray, up: np.ndarray,
+            face: np.ndarray | None, cfg: RootsConfig) -> np.ndarray:
+    """Whether points lie on the face: within roots.face_exclusion of the face direction,
+    below the brow (none without a face direction)."""
+    if face is None:
+        return np.zeros(len(points), bool)
+    d = points - centre
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    to_face = np.degrees(np.arccos(np.clip(d @ face, -1, 1)))
+    below_brow = np.degrees(np.arcsin(np.clip(d @ up, -1, 1))) < cfg.brow_elevation
+    return (to_face < cfg.face_exclusion) & below_brow
 
 
 def hull_thickness(volume, points: np.ndarray, normals: np.ndarray, frame: int = 0
@@ -116,8 +124,7 @@ def beyond_cap(volume, locs: np.ndarray, normals: np.ndarray, hair: np.ndarray,
     hull there as thick as on the crown; hanging hair over bare skin (the neck, below the
     ears) makes it far thicker, and there a hair mask cannot tell skin from scalp; skin
     that the keying took for hair has next to no hull over it."""
-    everywhere = replace(cfg, scalp_polar_max=180.0, scalp_polar_back=180.0)
-    cand = hair & ~in_cap & scalp_region(locs, centre, up, face, everywhere, True)
+    cand = hair & ~in_cap & ~on_face(locs, centre, up, face, cfg)
     if not cand.any():
         return cand
     t = np.zeros(len(locs))
