@@ -154,6 +154,16 @@ class OrientationConfig:
     min_response: float = _p(1e-4, "luminance", "a pixel whose response curve spans less than "
                                                 "this has no direction (confidence 0); far below "
                                                 "one 8-bit step, above float32 round-off", lo=0.0)
+    smooth: float = _p(0.0, "px", "sigma of a Gaussian over each image's doubled-angle field "
+                                  "(cos 2theta, sin 2theta), weighted by confidence, after the "
+                                  "bank; confidence is the bank's. 2 px cut the 2D error against "
+                                  "the front-most true strand by 22-37% on the quick set and "
+                                  "both presets (ruby studio 10.8 -> 7.8 deg) but moved F1 by "
+                                  "-0.002 over the quick set and cost ruby brown-tan 0.03: Eq. "
+                                  "1's disc already averages the field, and the 3D reading of "
+                                  "the seen hair did not improve (docs/DECISIONS.md, "
+                                  "'Orientation smoothed over the lock'); 0 (default): the "
+                                  "bank's own angle per pixel", lo=0.0, hi=32.0)
 
 
 @dataclass
@@ -249,6 +259,12 @@ class GrowthConfig:
                                       "camera's flow constrains are held this weakly still", gt=0.0)
     flow_preset: str = _p("medium", "-", "OpenCV DIS optical flow preset: ultrafast, fast, medium", choices=("ultrafast", "fast", "medium"))
     degeneracy: float = _p(0.01, "1", "o is empty when (lambda1 - lambda0) / tr M is below this", lo=0.0, hi=1.0)
+    coherence_power: float = _p(1.0, "1", "Eq. 2's weight of camera j is the mean confidence over "
+                                          "Eq. 1's disc times its coherence (the averaged "
+                                          "doubled-angle vector's length over the mean "
+                                          "confidence) to this power: 1 is ALGORITHM.md's "
+                                          "(docs/DECISIONS.md, 'Views weighed by their "
+                                          "coherence')", lo=0.0, hi=8.0)
     tangent_prior: float = _p(0.1, "1", "mu of Eq. 2's prior that hair runs along the hull's "
                               "surface (not in the paper; 0: off): o is the smallest eigenvector of "
                               "M / tr M + mu n n^T, n the hull's normal at the tip. Cameras on one "

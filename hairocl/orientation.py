@@ -137,6 +137,27 @@ class OrientationMaps:
     confidence: np.ndarray
 
 
+def smooth_orientation(theta: np.ndarray, confidence: np.ndarray, sigma: float) -> np.ndarray:
+    """theta [..., H, W] re-read from its doubled-angle field (cos 2theta, sin 2theta) averaged
+    under a Gaussian of sigma px, each pixel weighted by its confidence: a lock's pixels
+    agree, and one pixel's angle carries the sensor noise. Pixels with no confident
+    neighbour (and pixels outside the hair, whose weight is 0) keep their own angle."""
+    if sigma <= 0:
+        return theta
+    from scipy.ndimage import gaussian_filter
+    flat_t = theta.reshape((-1,) + theta.shape[-2:])
+    flat_w = confidence.reshape(flat_t.shape)
+    out = np.empty_like(flat_t)
+    for i, (t, w) in enumerate(zip(flat_t, flat_w)):
+        w = w.astype(np.float32)
+        blur = lambda a: gaussian_filter(a, sigma, mode="constant", truncate=3.0)  # noqa: E731
+        c, s, n = blur(w * np.cos(2 * t)), blur(w * np.sin(2 * t)), blur(w)
+        ok = np.hypot(c, s) > 1e-6 * np.maximum(n, 1e-30)
+        out[i] = np.where(ok, np.mod(0.5 * np.arctan2(s, c), np.pi), t)
+    out[out >= np.pi] = 0.0
+    return out.reshape(theta.shape).astype(theta.dtype, copy=False)
+
+
 def _as_images(images) -> np.ndarray:
     """[N, H, W] grey or [N, H, W, C] colour (uint8, uint16 or float), or a list of images
     of one size in any of those forms, as float32 luminance [N, H, W]."""
@@ -232,6 +253,7 @@ class OrientationBank:
         for s in range(0, N, chunk):
             self._run(img[s:s + chunk], None if masks is None else masks[s:s + chunk],
                       out, s)
+        out.theta = smooth_orientation(out.theta, out.confidence, self.config.smooth)
         if masks is not None:
             for i in np.nonzero(~(masks == 2).reshape(N, -1).any(axis=1))[0]:
                 warnings.warn(f"image {i}: no hair pixels in its mask (confidence is 0)",

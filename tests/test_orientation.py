@@ -161,3 +161,62 @@ def test_response_reference_is_exact_on_a_delta():
     img[b.radius, b.radius] = 1.0
     F = bank_response(img, b, 4)
     assert np.allclose(F, np.abs(b.kernels(4)[:, ::-1, ::-1]))
+
+
+def _smooth_reference(theta: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:
+    """smooth_orientation in float64 by an explicit sum over the Gaussian's taps (zero
+    outside the image, cut at 3 sigma as the host code's filter is)."""
+    r = int(3.0 * sigma + 0.5)
+    g = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    g /= g.sum()
+    H, W = theta.shape
+    c = np.zeros((H, W))
+    s = np.zeros((H, W))
+    wc, ws = w * np.cos(2 * theta), w * np.sin(2 * theta)
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            k = g[dy + r] * g[dx + r]
+            ys, xs = slice(max(dy, 0), H + min(dy, 0)), slice(max(dx, 0), W + min(dx, 0))
+            yd, xd = slice(max(-dy, 0), H + min(-dy, 0)), slice(max(-dx, 0), W + min(-dx, 0))
+            c[yd, xd] += k * wc[ys, xs]
+            s[yd, xd] += k * ws[ys, xs]
+    return np.where(np.hypot(c, s) > 0, np.mod(0.5 * np.arctan2(s, c), np.pi), theta)
+
+
+@pytest.mark.parametrize("sigma", [0.8, 2.0, 3.3])
+def test_smoothing_matches_its_reference(sigma):
+    from hairocl.orientation import smooth_orientation
+    rng = np.random.default_rng(int(sigma * 10))
+    theta = rng.uniform(0, np.pi, (2, 29, 37)).astype(np.float32)
+    w = (rng.random((2, 29, 37)) * (rng.random((2, 29, 37)) < 0.7) * 50).astype(np.float32)
+    got = smooth_orientation(theta, w, sigma)
+    assert got.shape == theta.shape and got.dtype == np.float32
+    for i in range(2):
+        ref = _smooth_reference(theta[i].astype(np.float64), w[i].astype(np.float64), sigma)
+        d = _angle_diff(got[i], ref)
+        # random angles make some neighbourhoods nearly cancel, where the angle is ill
+        # conditioned: tight agreement on all but those
+        assert np.mean(d > 0.01) < 0.01 and np.median(d) < 1e-3, (np.mean(d > 0.01), d.max())
+    assert np.all((got >= 0) & (got < np.pi))
+    assert smooth_orientation(theta, w, 0.0) is theta
+
+
+def test_smoothing_reads_a_lock_through_noise_and_keeps_its_edges():
+    """A noisy field of two locks at 30 and 120 deg: smoothing shrinks the error inside each
+    by more than half, leaves the boundary's far side alone, and pixels with no confident
+    neighbour (outside the hair) keep their own angle."""
+    from hairocl.orientation import smooth_orientation
+    rng = np.random.default_rng(5)
+    H, W = 60, 80
+    truth = np.where(np.arange(W)[None, :] < W // 2, np.radians(30), np.radians(120)) * np.ones((H, 1))
+    theta = np.mod(truth + rng.normal(0, np.radians(15), (H, W)), np.pi).astype(np.float32)
+    w = np.full((H, W), 10.0, np.float32)
+    w[:, -10:] = 0.0                                      # no hair at the right edge
+    got = smooth_orientation(theta, w, 2.0)
+    inside = np.zeros((H, W), bool)
+    inside[8:-8, 8:W // 2 - 8] = True
+    inside[8:-8, W // 2 + 8:W - 18] = True
+    before, after = _angle_diff(theta, truth)[inside], _angle_diff(got, truth)[inside]
+    assert np.median(after) < 0.5 * np.median(before), (np.median(before), np.median(after))
+    assert np.all(got[:, -3:] == theta[:, -3:])           # 10 px from any weight: untouched
+    assert np.median(_angle_diff(got[:, W // 2 + 8:W - 18], truth[:, W // 2 + 8:W - 18])) < 5.0
