@@ -82,6 +82,8 @@ class Observer:
                    "DEGENERACY": float(cfg.degeneracy), "LEVELS": self.levels}
         if cfg.tangent_prior > 0:
             defines["TANGENT_PRIOR"] = float(cfg.tangent_prior)
+        if cfg.coherence_power != 1.0:
+            defines["COHERENCE_POWER"] = float(cfg.coherence_power)
         self.has_flow = flow is not None
         if self.has_flow:
             if flow.shape != (F, C, H, W, 2):

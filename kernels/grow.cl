@@ -14,6 +14,9 @@
  * degeneracy test) is of M / tr M + mu n n^T, n the unit gradient of ld at P (the hull's
  * normal there; skipped where |grad ld| < 1/4, on the hull's medial axis): cameras on one
  * side hold the line's depth loosely, and the prior keeps it along the hull's surface.
+ * With COHERENCE_POWER p (growth.coherence_power; 1, ALGORITHM.md's, when undefined), the
+ * weight is the mean confidence times the coherence to the power p: views whose disc
+ * reads many directions count for less.
  *
  * With FLOW (frames f >= 1), the same cameras also give the normal-flow constraint of the
  * position term E_F (ALGORITHM-style notes in docs/DECISIONS.md): camera j's backward
@@ -125,7 +128,12 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
         const float rpx = fmax(rho * cam[0] / uvz.z, 1.0f);
         const float4 a = pyr_disk(pyr, levels + (f * NCAM + j) * LEVELS, LEVELS,
                                   uvz.x, uvz.y, rpx);
+#ifdef COHERENCE_POWER   /* mean confidence x coherence^p, coherence = |a.xy| / a.z */
+        const float w = length(a.xy) * pow(length(a.xy) / fmax(a.z, 1e-30f),
+                                           (float)COHERENCE_POWER - 1.0f);
+#else
         const float w = length(a.xy);          /* mean confidence x coherence */
+#endif
         if (!(w > 0.0f)) continue;
         const float theta = 0.5f * atan2(a.y, a.x);
         const float3 gj = line_plane_gradient(cam, P, theta);

@@ -28,9 +28,10 @@ def plane_normal(cam, uv: np.ndarray, theta: float, step: float = 0.25) -> np.nd
     return n / np.linalg.norm(n)
 
 
-def seeing_cameras(volume, pyramids, cams, P, frame):
+def seeing_cameras(volume, pyramids, cams, P, frame, coherence_power=1.0):
     """Eq. 1's cameras at P: (camera, pixel, weight, line angle) for each whose visibility
-    bit is set, that images P, and whose disk average has a direction."""
+    bit is set, that images P, and whose disk average has a direction. The weight is the
+    disc's mean confidence times its coherence to coherence_power."""
     vis = volume.visible(P[None], frame)[0]
     rho = abs(float(volume.ld(P[None], frame)[0]))
     for j, c in enumerate(cams):
@@ -42,6 +43,8 @@ def seeing_cameras(volume, pyramids, cams, P, frame):
             continue
         a = pyr_disk(pyramids[frame][j], uv[0], uv[1], max(rho * c.K[0, 0] / z, 1.0))
         w = np.hypot(a[0], a[1])
+        if w > 0 and coherence_power != 1.0:
+            w *= (w / a[2]) ** (coherence_power - 1.0)
         if w > 0:
             yield j, c, uv, w, 0.5 * np.arctan2(a[1], a[0])
 
@@ -55,12 +58,13 @@ def hull_normal(volume, P, frame):
     return (g / gl if gl > 0 else g), gl
 
 
-def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangent_prior=0.0):
+def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangent_prior=0.0,
+                      coherence_power=1.0):
     """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels.
     tangent_prior mu adds mu n n^T (n: hull_normal, where |grad ld| > 1/4) to M / tr M."""
     M = np.zeros((3, 3))
     used = 0
-    for _, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame):
+    for _, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame, coherence_power):
         n = plane_normal(c, uv, theta)
         M += w * np.outer(n, n)
         used += 1
@@ -90,13 +94,14 @@ def bilinear(img: np.ndarray, u: float, v: float) -> np.ndarray:
             + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
 
 
-def flow_reference(volume, pyramids, flows, cams, P, frame, step: float = 1e-5):
+def flow_reference(volume, pyramids, flows, cams, P, frame, step: float = 1e-5,
+                   coherence_power=1.0):
     """E_F's quadratic at P in frame k >= 1, or None where no camera sees P: M (trace one)
     and b, so that sum_j w_j (n_j . D - s_j)^2 / sum w = D^T M D - 2 b . D + const, with
     s_j camera j's backward flow across its line over the pixels per metre that moving
     along n_j gives (central differences of the projection); flows[k][j] = [H, W, 2]."""
     M, b, wsum = np.zeros((3, 3)), np.zeros(3), 0.0
-    for j, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame):
+    for j, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame, coherence_power):
         n = plane_normal(c, uv, theta)
         e = np.array([-np.sin(theta), np.cos(theta)])
         du = (c.project((P + step * n)[None])[0] - c.project((P - step * n)[None])[0]) / (2 * step)

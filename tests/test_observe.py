@@ -78,7 +78,8 @@ def test_observed_orientation_matches_reference(runtime):
             if abs(hull_normal(vol, P[i], fr[i])[1] - 0.25) < 0.05:   # the prior's on/off edge
                 continue
             ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                                   cfg.degeneracy, cfg.tangent_prior)
+                                                   cfg.degeneracy, cfg.tangent_prior,
+                                                   cfg.coherence_power)
             if abs(gap - cfg.degeneracy) < GAP_MARGIN:
                 continue
             if ref is None:
@@ -119,6 +120,34 @@ def test_tangent_prior_matches_reference(runtime):
                 moved += np.degrees(np.arccos(np.clip(abs(plain @ ref), -1, 1))) > 1.0
             checked += 1
         assert checked > 80 and moved > 20, (checked, moved)
+
+
+def test_coherence_power_matches_reference(runtime):
+    """growth.coherence_power: each view weighed by confidence x coherence^p on the device
+    as in the reference, and p = 3 moves o (against p = 1) where the views disagree."""
+    p = 3.0
+    cfg = GrowthConfig(coherence_power=p)
+    for seed, n_cams, frames in [(21, 6, 2), (22, 4, 1)]:
+        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+        n = 300
+        P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, n)
+        checked = moved = 0
+        for i in range(n):
+            if abs(hull_normal(vol, P[i], fr[i])[1] - 0.25) < 0.05:   # the prior's on/off edge
+                continue
+            ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                                   cfg.degeneracy, cfg.tangent_prior, p)
+            if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
+                continue
+            assert used[i] == ref_used
+            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
+            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+            plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                            cfg.degeneracy, cfg.tangent_prior, 1.0)
+            if plain is not None:
+                moved += np.degrees(np.arccos(np.clip(abs(plain @ ref), -1, 1))) > 1.0
+            checked += 1
+        assert checked > 80 and moved >= 10, (checked, moved)   # measured: 20 of 170
 
 
 def test_tangent_prior_keeps_o_along_the_hull(runtime):
