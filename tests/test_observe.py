@@ -93,61 +93,52 @@ def test_observed_orientation_matches_reference(runtime):
         assert checked > 100 and empties > 20, (checked, empties)
 
 
+def _variant_against_reference(runtime, cfg, seed: int, n_cams: int, frames: int, mu: float,
+                               p: float, moved_grad: float) -> tuple[int, int]:
+    """The device's o under cfg against the reference's with (tangent prior mu, coherence
+    power p), on random tips of one seed's problem; returns how many were checked and how
+    many the variant moved more than 1 deg from the plain reference (mu = 0, p = 1), counted
+    where |grad ld| exceeds moved_grad."""
+    checked = moved = 0
+    rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+    P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, 300)
+    for i in range(len(P)):
+        _, grad = hull_normal(vol, P[i], fr[i])
+        if abs(grad - 0.25) < 0.05:     # the prior's on/off edge: either way is right
+            continue
+        ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                               cfg.degeneracy, mu, p)
+        if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
+            continue
+        assert used[i] == ref_used
+        ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
+        assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+        plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                        cfg.degeneracy)
+        if plain is not None and grad > moved_grad:
+            moved += np.degrees(np.arccos(np.clip(abs(plain @ ref), -1, 1))) > 1.0
+        checked += 1
+    return checked, moved
+
+
 def test_tangent_prior_matches_reference(runtime):
     """growth.tangent_prior: M / tr M + mu n n^T on the device as in the reference, and it
     moves o (against the prior's absence) wherever the hull's normal is defined."""
     mu = 0.3
-    cfg = GrowthConfig(tangent_prior=mu)
     for seed, n_cams, frames in [(11, 6, 2), (12, 4, 1)]:
-        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
-        n = 300
-        P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, n)
-        checked = moved = 0
-        for i in range(n):
-            _, grad = hull_normal(vol, P[i], fr[i])
-            if abs(grad - 0.25) < 0.05:     # the prior's on/off edge: either way is right
-                continue
-            ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                                   cfg.degeneracy, mu)
-            if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
-                continue
-            assert used[i] == ref_used
-            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
-            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
-            plain, _, g0 = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                             cfg.degeneracy)
-            if plain is not None and grad > 0.3:
-                moved += np.degrees(np.arccos(np.clip(abs(plain @ ref), -1, 1))) > 1.0
-            checked += 1
-        assert checked > 80 and moved > 20, (checked, moved)
+        checked, moved = _variant_against_reference(
+            runtime, GrowthConfig(tangent_prior=mu), seed, n_cams, frames, mu, 1.0, 0.3)
+        assert checked > 80 and moved > 20, (seed, checked, moved)
 
 
 def test_coherence_power_matches_reference(runtime):
     """growth.coherence_power: each view weighed by confidence x coherence^p on the device
     as in the reference, and p = 3 moves o (against p = 1) where the views disagree."""
-    p = 3.0
-    cfg = GrowthConfig(coherence_power=p)
+    cfg = GrowthConfig(coherence_power=3.0, tangent_prior=0.0)
     for seed, n_cams, frames in [(21, 6, 2), (22, 4, 1)]:
-        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
-        n = 300
-        P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, n)
-        checked = moved = 0
-        for i in range(n):
-            if abs(hull_normal(vol, P[i], fr[i])[1] - 0.25) < 0.05:   # the prior's on/off edge
-                continue
-            ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                                   cfg.degeneracy, cfg.tangent_prior, p)
-            if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
-                continue
-            assert used[i] == ref_used
-            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
-            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
-            plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                            cfg.degeneracy, cfg.tangent_prior, 1.0)
-            if plain is not None:
-                moved += np.degrees(np.arccos(np.clip(abs(plain @ ref), -1, 1))) > 1.0
-            checked += 1
-        assert checked > 80 and moved >= 10, (checked, moved)   # measured: 20 of 170
+        checked, moved = _variant_against_reference(runtime, cfg, seed, n_cams, frames,
+                                                    0.0, 3.0, -1.0)
+        assert checked > 80 and moved >= 10, (seed, checked, moved)   # measured 14, 20
 
 
 def test_tangent_prior_keeps_o_along_the_hull(runtime):
