@@ -262,9 +262,11 @@ class GrowthConfig:
     coherence_power: float = _p(1.0, "1", "Eq. 2's weight of camera j is the mean confidence over "
                                           "Eq. 1's disc times its coherence (the averaged "
                                           "doubled-angle vector's length over the mean "
-                                          "confidence) to this power: 1 is ALGORITHM.md's "
-                                          "(docs/DECISIONS.md, 'Views weighed by their "
-                                          "coherence')", lo=0.0, hi=8.0)
+                                          "confidence) to this power: 1 is ALGORITHM.md's. "
+                                          "2 and 3 raised the noisy brown-tan looks (ruby "
+                                          "keyed +0.03) and lowered fibermesh (to -0.013): "
+                                          "quick-set mean +0.001 (docs/DECISIONS.md, 'Views "
+                                          "weighed by their coherence')", lo=0.0, hi=8.0)
     tangent_prior: float = _p(0.1, "1", "mu of Eq. 2's prior that hair runs along the hull's "
                               "surface (not in the paper; 0: off): o is the smallest eigenvector of "
                               "M / tr M + mu n n^T, n the hull's normal at the tip. Cameras on one "
