@@ -145,12 +145,14 @@ def smooth_orientation(theta: np.ndarray, confidence: np.ndarray, sigma: float) 
     if sigma <= 0:
         return theta
     from scipy.ndimage import gaussian_filter
+    def blur(a: np.ndarray) -> np.ndarray:   # zero outside the image, cut at 3 sigma
+        return gaussian_filter(a, sigma, mode="constant", truncate=3.0)
+
     flat_t = theta.reshape((-1,) + theta.shape[-2:])
     flat_w = confidence.reshape(flat_t.shape)
     out = np.empty_like(flat_t)
     for i, (t, w) in enumerate(zip(flat_t, flat_w)):
         w = w.astype(np.float32)
-        blur = lambda a: gaussian_filter(a, sigma, mode="constant", truncate=3.0)  # noqa: E731
         c, s, n = blur(w * np.cos(2 * t)), blur(w * np.sin(2 * t)), blur(w)
         ok = np.hypot(c, s) > 1e-6 * np.maximum(n, 1e-30)
         out[i] = np.where(ok, np.mod(0.5 * np.arctan2(s, c), np.pi), t)
