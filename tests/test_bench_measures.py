@@ -121,3 +121,37 @@ def test_where_lost_bands_precision_along_a_hair_and_says_which_way_it_strays():
                             "wrong_direction_share": got["wrong_direction_share"],
                             "misplaced_share": got["misplaced_share"],
                             "misplaced_in_front_share": 1.0}
+
+
+def test_oracle_puts_the_truth_in_place_of_the_maps_and_the_roots(prepared):
+    """bench.oracle's substitutes: the maps take the front-most true strand's angle where
+    one falls and keep ours elsewhere; the roots are first points of true hairs that two
+    cameras see, with their first segments' directions, drawn the same way for one seed."""
+    from bench.accuracy import true_orientation
+    from bench.oracle import true_maps, true_roots
+    from hairocl.accuracy import seen_twice
+    from hairocl.evaluate import _points
+    cap, cfg, p = prepared
+    theta, share = true_maps(cap, p.theta)
+    G = np.asarray(cap.groundtruth()["positions"], np.float64)
+    for k, j in ((0, 0), (p.theta.shape[0] - 1, cap.n_cameras - 1)):
+        t = true_orientation(cap.cameras[j], G[:, k])
+        ok = np.isfinite(t)
+        assert ok.any()
+        np.testing.assert_allclose(theta[k, j][ok], t[ok], atol=1e-6)
+        np.testing.assert_array_equal(theta[k, j][~ok], p.theta[k, j][~ok])
+        assert np.mean(np.abs(theta[k, j][ok] - p.theta[k, j][ok]) > 1e-3) > 0.5
+    assert 0.0 < share < 1.0
+    r = true_roots(cap, 150, seed=1)
+    assert len(r) == 150
+    G0 = G[:, 0]
+    hair = np.argmin(np.linalg.norm(G0[:, 0][None] - r.positions[:, None], axis=2), axis=1)
+    np.testing.assert_allclose(r.positions, G0[hair, 0], atol=1e-9)
+    d = G0[hair, 1] - G0[hair, 0]
+    np.testing.assert_allclose(r.directions, d / np.linalg.norm(d, axis=1, keepdims=True), atol=1e-9)
+    pts, _, owner = _points(G0)
+    masked, seen = seen_twice(cap, pts, 0)
+    assert set(hair) <= set(owner[masked & seen])
+    assert len(np.unique(owner[masked & seen])) < len(G0)     # the draw did leave hairs out
+    np.testing.assert_array_equal(true_roots(cap, 150, seed=1).positions, r.positions)
+    assert not np.array_equal(true_roots(cap, 150, seed=2).positions, r.positions)
