@@ -267,6 +267,15 @@ class GrowthConfig:
                                           "keyed +0.03) and lowered fibermesh (to -0.013): "
                                           "quick-set mean +0.001 (docs/DECISIONS.md, 'Views "
                                           "weighed by their coherence')", lo=0.0, hi=8.0)
+    trust_decay: float = _p(0.0, "m", "Eq. 1-2's o at a tip deeper inside the hull than "
+                                      "trust_depth gives way to the previous direction: o <- "
+                                      "w o + (1 - w) d_prev, normalised, w = exp(-(ld - "
+                                      "trust_depth) / trust_decay). There the cameras read the "
+                                      "hair over the tip, not the tip's own (not in the paper; "
+                                      "0, the default, turns it off: it lifts fibermesh and "
+                                      "wavy, costs ruby; docs/DECISIONS.md, 'Which stage costs "
+                                      "the F1')", lo=0.0)
+    trust_depth: float = _p(5e-3, "m", "the depth inside the hull where trust_decay starts", lo=0.0)
     tangent_prior: float = _p(0.1, "1", "mu of Eq. 2's prior that hair runs along the hull's "
                               "surface (not in the paper; 0: off): o is the smallest eigenvector of "
                               "M / tr M + mu n n^T, n the hull's normal at the tip. Cameras on one "

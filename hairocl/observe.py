@@ -84,6 +84,8 @@ class Observer:
             defines["TANGENT_PRIOR"] = float(cfg.tangent_prior)
         if cfg.coherence_power != 1.0:
             defines["COHERENCE_POWER"] = float(cfg.coherence_power)
+        if cfg.trust_decay > 0:
+            defines.update(TRUST_DEPTH=float(cfg.trust_depth), TRUST_DECAY=float(cfg.trust_decay))
         self.has_flow = flow is not None
         if self.has_flow:
             if flow.shape != (F, C, H, W, 2):

@@ -113,7 +113,8 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
     const float3 c = (P - (float3)(g.ox, g.oy, g.oz)) / g.voxel - 0.5f;
     const VIS_T bits = vis[voxel_index(g, f, (int)floor(c.x + 0.5f), (int)floor(c.y + 0.5f),
                                        (int)floor(c.z + 0.5f))];
-    const float rho = fabs(ld_at(ld, g, f, P));
+    const float ldp = ld_at(ld, g, f, P);
+    const float rho = fabs(ldp);
     float m00 = 0.0f, m01 = 0.0f, m02 = 0.0f, m11 = 0.0f, m12 = 0.0f, m22 = 0.0f;
     int used = 0;
 #if FLOW
@@ -175,6 +176,12 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
         float3 o = sym3_smallest(a00, a01, a02, a11, a12, a22, &lam);
         if (lam.y - lam.x >= (float)DEGENERACY) {
             if (dot(o, previous[i].xyz) < 0.0f) o = -o;
+#ifdef TRUST_DECAY   /* deeper than TRUST_DEPTH, o gives way to the previous direction */
+            if (ldp > (float)TRUST_DEPTH && length(previous[i].xyz) > 0.0f) {
+                const float w = exp(-(ldp - (float)TRUST_DEPTH) / (float)TRUST_DECAY);
+                o = normalize(w * o + (1.0f - w) * normalize(previous[i].xyz));
+            }
+#endif
             result = (float4)(o, (float)used);
         }
     }

@@ -59,9 +59,11 @@ def hull_normal(volume, P, frame):
 
 
 def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangent_prior=0.0,
-                      coherence_power=1.0):
+                      coherence_power=1.0, trust=None):
     """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels.
-    tangent_prior mu adds mu n n^T (n: hull_normal, where |grad ld| > 1/4) to M / tr M."""
+    tangent_prior mu adds mu n n^T (n: hull_normal, where |grad ld| > 1/4) to M / tr M.
+    trust = (depth, decay): deeper than depth inside the hull, o becomes w o + (1 - w) prev
+    (prev normalised), normalised, w = exp(-(ld - depth) / decay)."""
     M = np.zeros((3, 3))
     used = 0
     for _, c, uv, w, theta in seeing_cameras(volume, pyramids, cams, P, frame, coherence_power):
@@ -80,7 +82,13 @@ def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangen
     if gap < degeneracy:
         return None, used, gap
     o = vec[:, 0]
-    return (o if o @ prev >= 0 else -o), used, gap
+    o = o if o @ prev >= 0 else -o
+    ld = float(volume.ld(P[None], frame)[0])
+    if trust is not None and ld > trust[0] and np.linalg.norm(prev) > 0:
+        w = np.exp(-(ld - trust[0]) / trust[1])
+        o = w * o + (1 - w) * prev / np.linalg.norm(prev)
+        o /= np.linalg.norm(o)
+    return o, used, gap
 
 
 def bilinear(img: np.ndarray, u: float, v: float) -> np.ndarray:

@@ -141,6 +141,46 @@ def test_coherence_power_matches_reference(runtime):
         assert checked > 80 and moved >= 10, (seed, checked, moved)   # measured 14, 20
 
 
+def test_depth_trust_matches_reference(runtime):
+    """growth.trust_decay: deeper than trust_depth inside the hull, o gives way to the
+    previous direction on the device as in the reference; it moves o there and nowhere
+    shallower."""
+    for seed, n_cams, frames in [(31, 6, 2), (32, 4, 1)]:
+        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+        lo = vol.grid.origin + vol.grid.voxel_size
+        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
+        P = rng.uniform(lo, hi, (300, 3))
+        fr = rng.integers(0, theta.shape[0], len(P))
+        ld = np.array([float(vol.ld(P[i][None], fr[i])[0]) for i in range(len(P))])
+        depth = float(np.quantile(ld[ld > 0], 0.3))
+        decay = float(np.quantile(ld[ld > 0], 0.7)) - depth
+        cfg = GrowthConfig(tangent_prior=0.0, trust_depth=depth, trust_decay=decay)
+        prev = rng.normal(size=(len(P), 3))
+        o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev)
+        pyr = _pyramids(theta, conf)
+        checked = deep_moved = shallow_moved = 0
+        for i in range(len(P)):
+            ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                                   cfg.degeneracy, trust=(depth, decay))
+            if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
+                continue
+            if abs(ld[i] - depth) < 1e-3 * decay:     # at the edge either way is right
+                continue
+            assert used[i] == ref_used
+            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
+            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+            plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
+                                            cfg.degeneracy)
+            moved = np.degrees(np.arccos(np.clip(plain @ ref, -1, 1))) > 1.0
+            if ld[i] > depth:
+                deep_moved += moved
+            else:
+                shallow_moved += moved
+            checked += 1
+        assert checked > 60 and deep_moved > 20 and shallow_moved == 0, \
+            (seed, checked, deep_moved, shallow_moved)
+
+
 def test_tangent_prior_keeps_o_along_the_hull(runtime):
     """Maps that put the line 30 deg out of the hull's tangent plane: with a strong prior,
     o comes back towards the plane (ld varies along x here, so n is x)."""
