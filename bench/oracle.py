@@ -1,6 +1,6 @@
 """Which stage costs the F1: one capture reconstructed with a stage's output replaced by
 its truth: ``python -m bench.oracle CAPTURE [--stages RUN] [--rows R,...] [--json F]
-[--set KEY=VALUE ...]``.
+[--set KEY=VALUE ...] [--device D]``.
 
 Rows (frame 0 scored as `hairocl evaluate` scores it, at 3 mm and 30 deg):
 - ``ours``: the pipeline as it is;
@@ -137,7 +137,7 @@ def measure_row(pipe, capture, labels, theta, conf, volume, roots, observer=None
 
 
 def oracle(capture_path: Path, rows=ROWS, stages: Path | None = None,
-           overrides: list[str] | None = None, progress: bool = False) -> dict:
+           overrides: list[str] | None = None, progress: bool = False, device=None) -> dict:
     """The rows' measures for one capture."""
     import hairocl
     from hairocl.config import Config
@@ -147,7 +147,7 @@ def oracle(capture_path: Path, rows=ROWS, stages: Path | None = None,
     if capture.groundtruth() is None:
         raise ValueError(f"{capture_path}: no groundtruth/strands.npz to score against")
     config = Config().with_overrides(list(overrides or []))
-    pipe = Pipeline(capture, config, progress=progress)
+    pipe = Pipeline(capture, config, device, progress=progress)
     if stages is not None:
         labels, theta, conf, volume = staged(stages, capture)
         ours = find_roots(capture, volume, labels, config, pipe.rt, maps=(theta[:1], conf[:1]))
@@ -183,6 +183,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rows", default=",".join(ROWS), help=f"any of {', '.join(ROWS)}")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", type=Path, help="append the measures here as one line")
+    ap.add_argument("--device", help="an OpenCL device, as hairocl's --device takes it")
     a = ap.parse_args(argv)
     rows = [r.strip() for r in a.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROWS]
@@ -190,7 +191,7 @@ def main(argv=None) -> int:
         print(f"bench.oracle: unknown row {bad[0]!r} (rows: {', '.join(ROWS)})", file=sys.stderr)
         return 2
     try:
-        out = oracle(a.capture, rows, a.stages, a.set, progress=True)
+        out = oracle(a.capture, rows, a.stages, a.set, progress=True, device=a.device)
     except (ValueError, FileNotFoundError) as exc:
         print(f"bench.oracle: {exc}", file=sys.stderr)
         return 2
