@@ -50,7 +50,8 @@ class TrueObserver:
             pts, tan, _ = _points(G[:, k])
             self.frames.append((cKDTree(pts), tan))
 
-    def observe(self, points: np.ndarray, frames: np.ndarray, previous: np.ndarray):
+    def observe(self, points: np.ndarray, frames: np.ndarray, previous: np.ndarray,
+                trust=None):
         o = np.zeros((len(points), 3), np.float32)
         used = np.zeros(len(points), np.int32)
         for k in np.unique(frames):

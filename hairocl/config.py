@@ -276,6 +276,10 @@ class GrowthConfig:
                                       "wavy, costs ruby; docs/DECISIONS.md, 'Which stage costs "
                                       "the F1')", lo=0.0)
     trust_depth: float = _p(5e-3, "m", "the depth inside the hull where trust_decay starts", lo=0.0)
+    trust_root_depth: float = _p(0.0, "m", "trust_decay applies only to hairs whose root lies "
+                                           "deeper than this inside the hull (frame 0): a thick "
+                                           "layer over a root is hair that stands off the head; "
+                                           "0: to every hair", lo=0.0)
     tangent_prior: float = _p(0.1, "1", "mu of Eq. 2's prior that hair runs along the hull's "
                               "surface (not in the paper; 0: off): o is the smallest eigenvector of "
                               "M / tr M + mu n n^T, n the hull's normal at the tip. Cameras on one "

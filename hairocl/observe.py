@@ -102,21 +102,24 @@ class Observer:
         self.d_pyr = rt.to_device(cells, "orientation pyramids")
         self.d_info = rt.to_device(info, "pyramid levels")
 
-    def __call__(self, points: np.ndarray, frames: np.ndarray,
-                 previous: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, points: np.ndarray, frames: np.ndarray, previous: np.ndarray,
+                 trust: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """o [N, 3] and the number of cameras used [N] (0 where o is empty)."""
-        o, used, _ = self.observe(points, frames, previous)
+        o, used, _ = self.observe(points, frames, previous, trust)
         return o, used
 
-    def observe(self, points: np.ndarray, frames: np.ndarray, previous: np.ndarray
+    def observe(self, points: np.ndarray, frames: np.ndarray, previous: np.ndarray,
+                trust: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """o [N, 3], cameras used [N] and, with flow, E_F's rows [N, 3, 4] (R | t: the
-        tip's motion D = X_{k-1} - X_k should make R D = t; zero rows where none saw it)."""
+        tip's motion D = X_{k-1} - X_k should make R D = t; zero rows where none saw it).
+        trust [N] bool: the tips growth.trust_decay may apply to (None: all)."""
         n = len(points)
         p4 = np.zeros((n, 4), np.float32)
         p4[:, :3] = points
         d4 = np.zeros((n, 4), np.float32)
         d4[:, :3] = previous
+        d4[:, 3] = 1.0 if trust is None else np.asarray(trust, np.float32)
         out = np.empty((n, 4), np.float32)
         rt = self.rt
         d_out = rt.empty(out.nbytes, "observed orientations")

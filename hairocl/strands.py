@@ -275,11 +275,18 @@ def batch_size(rt, frames: int) -> int:
 
 
 def _segment(obs: Observer, step: SegmentStep, P: np.ndarray, pd: np.ndarray, l: int,
-             ls: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             ls: float, trust: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch's next segment: directions [n, F, 3], ld at the new tips [n, F] and whether
-    each frame had an observed orientation [n, F]."""
+    each frame had an observed orientation [n, F]. trust [n]: the hairs growth.trust_decay
+    applies to (None: the observer's default)."""
     n, F = P.shape[:2]
-    o, used, rows = obs.observe(P.reshape(-1, 3), np.tile(np.arange(F), n), pd.reshape(-1, 3))
+    frames = np.tile(np.arange(F), n)
+    if trust is None:
+        o, used, rows = obs.observe(P.reshape(-1, 3), frames, pd.reshape(-1, 3))
+    else:
+        o, used, rows = obs.observe(P.reshape(-1, 3), frames, pd.reshape(-1, 3),
+                                    np.repeat(trust, F))
     o, has_o = o.reshape(n, F, 3), (used > 0).reshape(n, F)
     if rows is not None:
         rows = rows.reshape(n, F, 3, 4)
@@ -312,6 +319,9 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     max_seg = max(1, int(np.floor(cfg.max_length / ls)))
     obs, step = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
     batch = cfg.batch_size if cfg.batch_size > 0 else batch_size(step.rt, F)
+    trusting = None     # the hairs growth.trust_decay applies to: a root deep in the hull
+    if cfg.trust_decay > 0 and cfg.trust_root_depth > 0:
+        trusting = volume.ld(roots.positions, 0) > cfg.trust_root_depth
     if resume is not None:
         tips, prev = resume["tips"].copy(), resume["prev"].copy()
         count, active = resume["count"].copy(), resume["active"].copy()
@@ -347,7 +357,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
             np.empty((n, F), bool)
         for lo in range(0, n, batch):
             b = slice(lo, min(n, lo + batch))
-            d[b], ld_new[b], has_o[b] = _segment(obs, step, P[b], pd[b], l, ls)
+            d[b], ld_new[b], has_o[b] = _segment(obs, step, P[b], pd[b], l, ls,
+                                                 None if trusting is None else trusting[active[b]])
         new = P + ls * d
         off = None
         if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:

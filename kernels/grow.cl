@@ -93,7 +93,7 @@ inline float2 flow_at(__global const half *flow, const int img, float u, float v
 #endif
 
 __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
-                           __global const float4 *previous, /* [N] previous directions */
+                           __global const float4 *previous, /* [N] previous directions (w: trust) */
                            __global const int *frames,      /* [N] frame of each tip */
                            const int n,
                            __global const float *cams,      /* [NCAM, CAM_STRIDE] */
@@ -177,7 +177,8 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
         if (lam.y - lam.x >= (float)DEGENERACY) {
             if (dot(o, previous[i].xyz) < 0.0f) o = -o;
 #ifdef TRUST_DECAY   /* deeper than TRUST_DEPTH, o gives way to the previous direction */
-            if (ldp > (float)TRUST_DEPTH && length(previous[i].xyz) > 0.0f) {
+            if (ldp > (float)TRUST_DEPTH && previous[i].w > 0.0f &&   /* w: this tip may */
+                length(previous[i].xyz) > 0.0f) {
                 const float w = exp(-(ldp - (float)TRUST_DEPTH) / (float)TRUST_DECAY);
                 o = normalize(w * o + (1.0f - w) * normalize(previous[i].xyz));
             }

@@ -144,7 +144,7 @@ def test_coherence_power_matches_reference(runtime):
 def test_depth_trust_matches_reference(runtime):
     """growth.trust_decay: deeper than trust_depth inside the hull, o gives way to the
     previous direction on the device as in the reference; it moves o there and nowhere
-    shallower."""
+    shallower, nor at the tips the caller marks as not trusting (growth.trust_root_depth)."""
     for seed, n_cams, frames in [(31, 6, 2), (32, 4, 1)]:
         rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
         lo = vol.grid.origin + vol.grid.voxel_size
@@ -156,12 +156,14 @@ def test_depth_trust_matches_reference(runtime):
         decay = float(np.quantile(ld[ld > 0], 0.7)) - depth
         cfg = GrowthConfig(tangent_prior=0.0, trust_depth=depth, trust_decay=decay)
         prev = rng.normal(size=(len(P), 3))
-        o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev)
+        may = rng.random(len(P)) < 0.7          # the tips the blend may apply to
+        o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev, may)
         pyr = _pyramids(theta, conf)
         checked = deep_moved = shallow_moved = 0
         for i in range(len(P)):
             ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                                   cfg.degeneracy, trust=(depth, decay))
+                                                   cfg.degeneracy,
+                                                   trust=(depth, decay) if may[i] else None)
             if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
                 continue
             if abs(ld[i] - depth) < 1e-3 * decay:     # at the edge either way is right
@@ -172,10 +174,10 @@ def test_depth_trust_matches_reference(runtime):
             plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
                                             cfg.degeneracy)
             moved = np.degrees(np.arccos(np.clip(plain @ ref, -1, 1))) > 1.0
-            if ld[i] > depth:
+            if ld[i] > depth and may[i]:
                 deep_moved += moved
             else:
-                shallow_moved += moved
+                shallow_moved += moved     # shallower, or a tip the blend may not touch
             checked += 1
         assert checked > 60 and deep_moved > 20 and shallow_moved == 0, \
             (seed, checked, deep_moved, shallow_moved)

@@ -236,3 +236,26 @@ def test_cli_reconstruct_and_evaluate(small_capture_dir, tmp_path):
     assert 0 <= m["precision@3mm,30deg"] <= 1
     r = CliRunner().invoke(main, ["evaluate", str(tmp_path / "nothing"), str(small_capture_dir)])
     assert r.exit_code != 0 and "strands.npz: file is missing" in r.output
+
+
+def test_trust_root_depth_picks_the_hairs_that_keep_their_course(small_capture_dir):
+    """growth.trust_root_depth: a hair whose root lies no deeper in the hull than it grows
+    as without growth.trust_decay, bit for bit; the deeper ones keep their course."""
+    from hairocl.pipeline import Pipeline
+    from hairocl.strands import grow
+    cap = hairocl.load_capture(small_capture_dir)
+    plain_cfg = hairocl.Config().with_overrides(FAST)
+    p = Pipeline(cap, plain_cfg, DEVICE).prepare()
+    depth = p.volume.ld(p.roots.positions, 0)
+    cut = float(np.median(depth))
+    cfg = hairocl.Config().with_overrides(FAST + [
+        "growth.trust_decay=0.01", "growth.trust_depth=0.0", f"growth.trust_root_depth={cut}"])
+    runs = [grow(p.volume, p.roots, p.theta, p.confidence, c, DEVICE, progress=False,
+                 labels=p.labels) for c in (plain_cfg, cfg)]
+    (pos0, n0, _), (pos1, n1, _) = runs
+    same = np.array([n0[h] == n1[h] and np.array_equal(pos0[h, :, :n0[h]], pos1[h, :, :n1[h]])
+                     for h in range(len(n0))])
+    shallow = depth <= cut
+    assert shallow.sum() > 100 and (~shallow).sum() > 100
+    assert same[shallow].all()
+    assert (~same[~shallow]).mean() > 0.5, (~same[~shallow]).mean()
