@@ -272,14 +272,18 @@ class GrowthConfig:
                                       "w o + (1 - w) d_prev, normalised, w = exp(-(ld - "
                                       "trust_depth) / trust_decay). There the cameras read the "
                                       "hair over the tip, not the tip's own (not in the paper; "
-                                      "0, the default, turns it off: it lifts fibermesh and "
-                                      "wavy, costs ruby; docs/DECISIONS.md, 'Which stage costs "
-                                      "the F1')", lo=0.0)
+                                      "0, the default, turns it off: at 10 mm it lifts "
+                                      "fibermesh by 0.3 and costs ruby up to 0.13 and the "
+                                      "paper preset 0.10; docs/DECISIONS.md, 'Which stage "
+                                      "costs the F1')", lo=0.0)
     trust_depth: float = _p(5e-3, "m", "the depth inside the hull where trust_decay starts", lo=0.0)
     trust_root_depth: float = _p(0.0, "m", "trust_decay applies only to hairs whose root lies "
                                            "deeper than this inside the hull (frame 0): a thick "
                                            "layer over a root is hair that stands off the head; "
-                                           "0: to every hair", lo=0.0)
+                                           "0: to every hair. At 35 mm ruby holds and fibermesh "
+                                           "keeps most of its gain, but the paper preset loses "
+                                           "0.016 (23% of its roots lie that deep) and the "
+                                           "small one 0.067", lo=0.0)
     tangent_prior: float = _p(0.1, "1", "mu of Eq. 2's prior that hair runs along the hull's "
                               "surface (not in the paper; 0: off): o is the smallest eigenvector of "
                               "M / tr M + mu n n^T, n the hull's normal at the tip. Cameras on one "
