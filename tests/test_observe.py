@@ -55,16 +55,23 @@ def _pyramids(theta, conf):
     return out
 
 
-def _observe_random(rng, vol, theta, conf, cfg, runtime, n):
-    """n random tips inside the grid (frames, previous directions) observed on the device,
-    with the pyramids the reference reads."""
+def _observe_random(rng, vol, theta, conf, cfg, runtime, n, trust=None):
+    """n random tips inside the grid (frames, previous directions) observed on the device
+    (trust: the per-tip flag of growth.trust_decay), with the pyramids the reference reads."""
     lo = vol.grid.origin + vol.grid.voxel_size
     hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
     P = rng.uniform(lo, hi, (n, 3))
     fr = rng.integers(0, theta.shape[0], n)
     prev = rng.normal(size=(n, 3))
-    o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev)
+    o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev, trust)
     return P, fr, prev, o, used, _pyramids(theta, conf)
+
+
+def _assert_agrees(o, used, ref, ref_used, why) -> None:
+    """The device's o and camera count at one tip against the reference's."""
+    assert used == ref_used, why
+    ang = np.degrees(np.arccos(np.clip(np.dot(o, ref), -1, 1)))
+    assert ang < ANGLE_TOL_DEG, (why, ang)
 
 
 def test_observed_orientation_matches_reference(runtime):
@@ -86,9 +93,7 @@ def test_observed_orientation_matches_reference(runtime):
                 empties += 1
                 assert used[i] == 0, (seed, i, ref_used)
                 continue
-            assert used[i] == ref_used
-            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
-            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+            _assert_agrees(o[i], used[i], ref, ref_used, (seed, i, gap))
             checked += 1
         assert checked > 100 and empties > 20, (checked, empties)
 
@@ -110,9 +115,7 @@ def _variant_against_reference(runtime, cfg, seed: int, n_cams: int, frames: int
                                                cfg.degeneracy, mu, p)
         if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
             continue
-        assert used[i] == ref_used
-        ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
-        assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+        _assert_agrees(o[i], used[i], ref, ref_used, (seed, i, gap))
         plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
                                         cfg.degeneracy)
         if plain is not None and grad > moved_grad:
@@ -147,18 +150,14 @@ def test_depth_trust_matches_reference(runtime):
     shallower, nor at the tips the caller marks as not trusting (growth.trust_root_depth)."""
     for seed, n_cams, frames in [(31, 6, 2), (32, 4, 1)]:
         rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
-        lo = vol.grid.origin + vol.grid.voxel_size
-        hi = vol.grid.origin + (np.array(vol.grid.shape) - 1) * vol.grid.voxel_size
-        P = rng.uniform(lo, hi, (300, 3))
-        fr = rng.integers(0, theta.shape[0], len(P))
-        ld = np.array([float(vol.ld(P[i][None], fr[i])[0]) for i in range(len(P))])
-        depth = float(np.quantile(ld[ld > 0], 0.3))
-        decay = float(np.quantile(ld[ld > 0], 0.7)) - depth
+        inside = vol.ld_field[vol.ld_field > 0].astype(np.float64)
+        depth = float(np.quantile(inside, 0.3))
+        decay = float(np.quantile(inside, 0.7)) - depth
         cfg = GrowthConfig(tangent_prior=0.0, trust_depth=depth, trust_decay=decay)
-        prev = rng.normal(size=(len(P), 3))
-        may = rng.random(len(P)) < 0.7          # the tips the blend may apply to
-        o, used = Observer(vol, theta, conf, cfg, runtime)(P, fr, prev, may)
-        pyr = _pyramids(theta, conf)
+        may = rng.random(300) < 0.7          # the tips the blend may apply to
+        P, fr, prev, o, used, pyr = _observe_random(rng, vol, theta, conf, cfg, runtime, 300,
+                                                    may)
+        ld = np.array([float(vol.ld(P[i][None], fr[i])[0]) for i in range(len(P))])
         checked = deep_moved = shallow_moved = 0
         for i in range(len(P)):
             ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
@@ -168,9 +167,7 @@ def test_depth_trust_matches_reference(runtime):
                 continue
             if abs(ld[i] - depth) < 1e-3 * decay:     # at the edge either way is right
                 continue
-            assert used[i] == ref_used
-            ang = np.degrees(np.arccos(np.clip(np.dot(o[i], ref), -1, 1)))
-            assert ang < ANGLE_TOL_DEG, (seed, i, ang, gap)
+            _assert_agrees(o[i], used[i], ref, ref_used, (seed, i, gap))
             plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
                                             cfg.degeneracy)
             moved = np.degrees(np.arccos(np.clip(plain @ ref, -1, 1))) > 1.0
