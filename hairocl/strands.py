@@ -281,12 +281,8 @@ def _segment(obs: Observer, step: SegmentStep, P: np.ndarray, pd: np.ndarray, l:
     each frame had an observed orientation [n, F]. trust [n]: the hairs growth.trust_decay
     applies to (None: the observer's default)."""
     n, F = P.shape[:2]
-    frames = np.tile(np.arange(F), n)
-    if trust is None:
-        o, used, rows = obs.observe(P.reshape(-1, 3), frames, pd.reshape(-1, 3))
-    else:
-        o, used, rows = obs.observe(P.reshape(-1, 3), frames, pd.reshape(-1, 3),
-                                    np.repeat(trust, F))
+    o, used, rows = obs.observe(P.reshape(-1, 3), np.tile(np.arange(F), n), pd.reshape(-1, 3),
+                                None if trust is None else np.repeat(trust, F))
     o, has_o = o.reshape(n, F, 3), (used > 0).reshape(n, F)
     if rows is not None:
         rows = rows.reshape(n, F, 3, 4)

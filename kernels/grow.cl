@@ -17,6 +17,10 @@
  * With COHERENCE_POWER p (growth.coherence_power; 1, ALGORITHM.md's, when undefined), the
  * weight is the mean confidence times the coherence to the power p: views whose disc
  * reads many directions count for less.
+ * With TRUST_DECAY (growth.trust_decay > 0), a tip deeper than TRUST_DEPTH inside the hull
+ * whose previous direction's w is set (growth.trust_root_depth's pick, made per hair on the
+ * host) takes w o + (1 - w) d_prev, normalised, w = exp(-(ld - TRUST_DEPTH) / TRUST_DECAY):
+ * there the cameras read the hair over the tip.
  *
  * With FLOW (frames f >= 1), the same cameras also give the normal-flow constraint of the
  * position term E_F (ALGORITHM-style notes in docs/DECISIONS.md): camera j's backward
