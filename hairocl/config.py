@@ -310,6 +310,14 @@ class GrowthConfig:
                                           "docs/DECISIONS.md \"The hair-label vote\"); 1.01 turns it "
                                           "off (the paper)", lo=0.0, hi=2.0)
     unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule", gt=0.0)
+    hair_stop_reach: float = _p(2e-3, "m", "the hair-label test counts a camera's vote as hair "
+                                           "when a pixel within this distance of the tip's "
+                                           "projection is labelled hair (in that view's whole "
+                                           "pixels at the hull's centre): a strand is far under a "
+                                           "pixel wide, and a tip 2 mm beside it is on it. Sparse "
+                                           "hair F1 0.17 -> 0.52, paper preset 0.851 -> 0.844 (not "
+                                           "in the paper; 0: the pixel itself; docs/DECISIONS.md, "
+                                           "'Thin hair and the hair-label test')", lo=0.0, hi=0.02)
     hair_stop_every: int = _p(2, "segments", "how often the hair-label test runs (it costs a "
                                              "projection per camera on the host)", lo=1)
     max_length: float = _p(0.6, "m", "length limit of one hair", gt=0.0, hi=5.0)

@@ -224,6 +224,36 @@ def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: 
     return out
 
 
+def reach_pixels(volume: Volume, reach: float) -> np.ndarray:
+    """Per camera, the pixels within ``reach`` (m) at the hull's centre: reach over the
+    pixel's size there, rounded down, int [C] (a view whose pixels are coarser gets 0)."""
+    g = volume.grid
+    centre = np.asarray(g.origin, np.float64) + 0.5 * np.asarray(g.shape) * g.voxel_size
+    out = []
+    for cam in volume.cameras:
+        _, z = cam.project(centre[None], return_depth=True)
+        out.append(int(np.floor(reach * cam.K[0, 0] / z[0] + 1e-9)) if z[0] > 0 else 0)
+    return np.array(out, np.int64)
+
+
+def hair_reach(labels: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Labels [C, F, H, W] with hair (2) grown by radius[C] pixels over the other labels,
+    for the hair-label test: a strand is far under a pixel wide, and a tip a millimetre or
+    two off its line in a view is still on it (sparse hair: its pixels are all edges)."""
+    if not np.any(np.asarray(radius) > 0):
+        return labels
+    import cv2
+    out = labels.copy()
+    for j in range(labels.shape[0]):
+        if radius[j] <= 0:
+            continue
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(radius[j]) + 1,) * 2)
+        for f in range(labels.shape[1]):
+            grown = cv2.dilate((labels[j, f] == 2).astype(np.uint8), k).astype(bool)
+            out[j, f][grown] = 2
+    return out
+
+
 def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = None
           ) -> np.ndarray:
     """Which hairs stop: the paper's any-frame-out rule, or the band rule (ALGORITHM.md);
@@ -303,7 +333,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     checkpoint(state) is called every checkpoint_seconds (0: every segment) with the loop's
     state; passing that state back as resume continues where it stopped, bit for bit.
     machinery: (Observer, SegmentStep) of growth_machinery, to reuse their device uploads.
-    labels: [C, F, H, W] segmentation, for the hair-label stop test (growth.hair_stop).
+    labels: [C, F, H, W] segmentation, for the hair-label stop test (growth.hair_stop; its
+    hair grown by growth.hair_stop_reach first).
     flow: [F, C, H, W, 2] backward optical flow, for E_F (growth.alpha5 > 0).
     Also returns each hair's stop code [R] int8, an index into STOP_REASONS.
     """
@@ -334,6 +365,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         first = 1
         stop_code = np.zeros(R, np.int8)
         seen = np.zeros(R, bool)                   # has any camera pair seen the hair yet
+    if labels is not None and cfg.hair_stop > 0:
+        labels = hair_reach(labels, reach_pixels(volume, cfg.hair_stop_reach))
     window = max(1, int(round(cfg.unobserved_length / ls)))
     if resume is not None and "missing" in resume:
         missing = resume["missing"].copy()

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.strands import (STOP_REASONS, end_counts, finish, label_stubs, noise_measure,
-                             noise_threshold, not_hair, run_noise, trim_tips)
+from hairocl.strands import (STOP_REASONS, end_counts, finish, hair_reach, label_stubs,
+                             noise_measure, noise_threshold, not_hair, reach_pixels, run_noise,
+                             trim_tips)
 from hairocl.config import NoiseConfig
 from devices import DEVICE
 
@@ -160,6 +161,56 @@ def test_hair_label_vote_counts_only_the_cameras_that_see_the_tip():
     two = np.zeros((C, 1, 1, W), np.uint8)
     two[:2, 0, 0, 1] = 2
     assert not_hair(five, two, one, 0.5)[0, 0] and not not_hair(five, two, one, 0.4)[0, 0]
+
+
+def test_hair_reach_grows_hair_labels_by_each_views_radius():
+    """growth.hair_stop_reach: hair (2) grows over the other labels by each view's radius in
+    pixels, as a Euclidean disc to within the half pixel a digital disc takes; nothing else
+    changes; radius 0 leaves that view as it was, and a thin strand's neighbours then vote
+    hair."""
+    rng = np.random.default_rng(11)
+    C, F, H, W = 3, 2, 40, 50
+    labels = rng.choice(np.array([0, 1, 2], np.uint8), size=(C, F, H, W), p=[0.6, 0.38, 0.02])
+    radius = np.array([0, 1, 3])
+    out = hair_reach(labels, radius)
+    assert out.shape == labels.shape and out.dtype == labels.dtype
+    assert np.array_equal(out[0], labels[0])
+    yy, xx = np.mgrid[:H, :W]
+    for j in (1, 2):
+        r = radius[j]
+        for f in range(F):
+            hy, hx = np.nonzero(labels[j, f] == 2)
+            d = np.sqrt((yy[..., None] - hy) ** 2 + (xx[..., None] - hx) ** 2).min(-1)
+            grown = out[j, f] == 2
+            assert grown[d <= r - 0.5].all() and not grown[d > r + 0.5].any(), (j, f)
+            keep = ~grown
+            assert np.array_equal(out[j, f][keep], labels[j, f][keep])
+    assert hair_reach(labels, np.zeros(C, int)) is labels
+    # a strand one pixel wide: a tip one pixel beside it is off hair, unless the reach holds it
+    strand = np.ones((C, 1, 1, 8), np.uint8)
+    strand[:, 0, 0, 3] = 2
+    beside = np.array([[[4.0, 0, 0]]])
+    seen = _VoteVolume(np.ones((1, C), bool))
+    assert not_hair(seen, strand, beside, 0.4)[0, 0]
+    assert not not_hair(seen, hair_reach(strand, np.ones(C, int)), beside, 0.4)[0, 0]
+
+
+def test_reach_in_pixels_counts_the_whole_pixels_within_reach_at_the_hull_centre():
+    """growth.hair_stop_reach in each view's pixels: the reach over the size of a pixel at
+    the hull's centre (focal length over depth), rounded down; coarser pixels give 0."""
+    from types import SimpleNamespace
+    from hairocl.synth import EllipsoidHead, SynthSpec, build_rig
+    from hairocl.volume import Grid
+    cams = build_rig(SynthSpec(cameras=4, width=320, height=240, rig="ring"), EllipsoidHead())
+    grid = Grid(EllipsoidHead().centre - 0.1, 0.005, (40, 40, 40))
+    vol = SimpleNamespace(grid=grid, cameras=cams)
+    centre = grid.origin + 0.5 * np.array(grid.shape) * grid.voxel_size
+    per_m = np.array([c.K[0, 0] / c.project(centre[None], return_depth=True)[1][0] for c in cams])
+    for reach in (0.0, 0.5e-3, 2e-3, 5e-3):
+        got = reach_pixels(vol, reach)
+        assert np.array_equal(got, np.floor(reach * per_m + 1e-9).astype(int)), reach
+    small = reach_pixels(vol, 0.9 / per_m.max())
+    assert (small == 0).all()
 
 
 def test_tip_trim_takes_the_tips_off_hairs_a_stop_rule_ended():
