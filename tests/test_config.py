@@ -46,6 +46,9 @@ def test_paper_defaults():
     assert c.growth.hair_stop == pytest.approx(0.4)
     # the unobserved stop fires at 90% unobserved over its window (80% before; same section)
     assert c.growth.unobserved_stop == pytest.approx(0.9)
+    # a camera votes hair when hair lies within 2 mm of the tip's projection (docs/
+    # DECISIONS.md, "Thin hair and the hair-label test"); 0 reads the pixel itself
+    assert c.growth.hair_stop_reach == pytest.approx(2e-3)
 
 
 def test_toml_round_trip(tmp_path):
