@@ -227,13 +227,12 @@ def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: 
 def reach_pixels(volume: Volume, reach: float) -> np.ndarray:
     """Per camera, the pixels within ``reach`` (m) at the hull's centre: reach over the
     pixel's size there, rounded down, int [C] (a view whose pixels are coarser gets 0)."""
-    g = volume.grid
-    centre = np.asarray(g.origin, np.float64) + 0.5 * np.asarray(g.shape) * g.voxel_size
-    out = []
-    for cam in volume.cameras:
-        _, z = cam.project(centre[None], return_depth=True)
-        out.append(int(np.floor(reach * cam.K[0, 0] / z[0] + 1e-9)) if z[0] > 0 else 0)
-    return np.array(out, np.int64)
+    from .volume import pixels_per_metre
+    px = reach * pixels_per_metre(volume.cameras, volume.grid)
+    out = np.zeros(len(px), np.int64)
+    seen = np.isfinite(px)
+    out[seen] = np.floor(px[seen] + 1e-9)
+    return out
 
 
 def hair_reach(labels: np.ndarray, radius: np.ndarray) -> np.ndarray:

@@ -259,12 +259,20 @@ def bits_dtype(n_cameras: int):
     raise ValueError(f"{n_cameras} cameras: visibility bits support at most 64")
 
 
+def pixels_per_metre(cams: list[Camera], grid: Grid) -> np.ndarray:
+    """[C]: how many of each camera's pixels a metre spans at the grid's centre (focal length
+    over depth; inf for a camera the centre is not in front of)."""
+    centre = grid.origin + np.array(grid.shape) * grid.voxel_size / 2
+    z = np.array([float(c.to_camera(centre)[2]) for c in cams])
+    fx = np.array([c.K[0, 0] for c in cams], np.float64)
+    with np.errstate(divide="ignore"):
+        return np.where(z > 1e-6, fx / np.maximum(z, 1e-6), np.inf)
+
+
 def auto_depth_scale(cams: list[Camera], grid: Grid) -> int:
     """Depth-map downsampling: the largest whole number of pixels that a voxel spans in
     every camera at the grid's centre (at least 1), so a depth pixel is no larger than a voxel."""
-    centre = grid.origin + np.array(grid.shape) * grid.voxel_size / 2
-    px = [grid.voxel_size * c.K[0, 0] / max(float(c.to_camera(centre)[2]), 1e-6) for c in cams]
-    return max(1, int(np.floor(min(px))))
+    return max(1, int(np.floor(np.min(grid.voxel_size * pixels_per_metre(cams, grid)))))
 
 
 def _gradient_at(f: np.ndarray, idx: np.ndarray, h: float) -> np.ndarray:
