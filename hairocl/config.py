@@ -248,6 +248,11 @@ class GrowthConfig:
                                "bust, gains at less lift, the grooms that rise off the head lose "
                                "(docs/DECISIONS.md, 'Where precision is lost along a hair')",
                    gt=0.0)
+    lift_depth: float = _p(20e-3, "m", "E_B^H's lift follows the hair layer (not in the "
+                           "paper): where the hull over a root is less deep than this, b2 is "
+                           "scaled by that depth / lift_depth (a quarter at least); 0: b2 at "
+                           "every root. Slicked and tied hair lies in a layer under 10 mm: "
+                           "ponytail F1 0.36 -> 0.50 (docs/DECISIONS.md)", lo=0.0)
     depth_free: float = _p(0.0, "m", "E_B^D (not in the paper): tips deeper than this inside "
                                      "the hull are pushed out towards the seen layer; 0 (the "
                                      "default) turns it off: it lifts fibermesh's hair but "

@@ -80,8 +80,11 @@ class SegmentStep:
         ids = np.arange(self.frames) if frame_ids is None else np.asarray(frame_ids)
         self.d_ids = self.rt.to_device(ids.astype(np.int32), "frame ids")
 
-    def _inputs(self, P, previous, o, has_o, grown, segment, flow):
+    def _inputs(self, P, previous, o, has_o, grown, segment, flow, lift=None):
         H = len(P)
+        tips = _f4(P)
+        if lift is not None:            # each hair's E_B^H ramp start rides in the tips' w
+            tips[..., 3] = np.asarray(lift, np.float32)[:, None]
         obs = _f4(o)
         obs[..., 3] = np.asarray(has_o, np.float32)
         rt = self.rt
@@ -91,24 +94,25 @@ class SegmentStep:
             rows = (np.zeros((max(1, H) * self.frames * 3, 4), np.float32) if flow is None
                     else np.asarray(flow, np.float32).reshape(H * self.frames * 3, 4))
             d_rows = rt.to_device(np.ascontiguousarray(rows), "flow rows")
-        return (rt.to_device(_f4(P), "tips"), rt.to_device(_f4(previous), "previous"),
+        return (rt.to_device(tips, "tips"), rt.to_device(_f4(previous), "previous"),
                 rt.to_device(obs, "observed"), d_rows, H,
                 rt.to_device(np.asarray(grown, np.float32), "grown"),
                 rt.to_device(np.asarray(segment, np.int32), "segment"))
 
     def __call__(self, P, previous, o, has_o, grown, segment, init=None, with_ld=False,
-                 flow=None):
+                 flow=None, lift=None):
         """New directions [H, F, 3], final energies [H], iterations [H] (and, with_ld,
         ld at the new tips P + Ls d [H, F], for the stop rule).
 
         P (tips), previous (d^{l-1}), o: [H, F, 3]; has_o [H, F]; grown (length so far, m)
         and segment (l) per hair; init defaults to Eq. 9; flow: E_F's rows [H, F, 3, 4]
-        from the Observer (used when growth.alpha5 > 0; None: no camera saw any).
+        from the Observer (used when growth.alpha5 > 0; None: no camera saw any); lift:
+        each hair's E_B^H ramp start b2 [H] (m; None: growth.b2 for all, see lift_ramps).
         """
         if init is None:
             init = initial_directions(o, np.asarray(has_o, bool), previous)
         dP, dprev, dobs, dflow, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown,
-                                                               segment, flow)
+                                                               segment, flow, lift)
         rt = self.rt
         dirs = np.empty((H, self.frames, 4), np.float32)
         energy = np.empty(H, np.float32)
@@ -125,10 +129,10 @@ class SegmentStep:
             return dirs[..., :3], energy, iters, ld_new
         return dirs[..., :3], energy, iters
 
-    def linearize(self, P, previous, o, has_o, grown, segment, dirs, flow=None):
+    def linearize(self, P, previous, o, has_o, grown, segment, dirs, flow=None, lift=None):
         """Residuals [H, F, NROW], Jacobians [H, F, NROW, 4] and tangent bases [H, F, 2, 3]."""
         dP, dprev, dobs, dflow, H, dgrown, dseg = self._inputs(P, previous, o, has_o, grown,
-                                                               segment, flow)
+                                                               segment, flow, lift)
         rt = self.rt
         rows = np.empty((H, self.frames, NROW, 5), np.float32)
         basis = np.empty((H, self.frames, 2, 4), np.float32)

@@ -303,12 +303,27 @@ def batch_size(rt, frames: int) -> int:
     return max(1, rt.fit_count(HAIR_FRAME_BYTES * max(1, frames), fraction=0.25))
 
 
+LIFT_MIN = 0.25   # the least share of growth.b2's ramp a thin layer keeps
+
+
+def lift_ramps(volume: Volume, roots: Roots, cfg: GrowthConfig) -> np.ndarray | None:
+    """Each hair's E_B^H ramp start [R] (m), or None for growth.b2 everywhere: where the
+    hull over a root is thinner than growth.lift_depth, the lift off the scalp shrinks with
+    it (slicked, tied or short hair lies flat; a lift made for a deep layer carries it out
+    of the hull within a centimetre)."""
+    if cfg.lift_depth <= 0:
+        return None
+    depth = volume.ld(roots.positions, 0)
+    scale = np.clip(depth / cfg.lift_depth, LIFT_MIN, 1.0)
+    return (cfg.b1 + (cfg.b2 - cfg.b1) * scale).astype(np.float32)
+
+
 def _segment(obs: Observer, step: SegmentStep, P: np.ndarray, pd: np.ndarray, l: int,
-             ls: float, trust: np.ndarray | None = None
+             ls: float, trust: np.ndarray | None = None, lift: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batch's next segment: directions [n, F, 3], ld at the new tips [n, F] and whether
     each frame had an observed orientation [n, F]. trust [n]: the hairs growth.trust_decay
-    applies to (None: the observer's default)."""
+    applies to (None: the observer's default); lift [n]: their E_B^H ramp starts."""
     n, F = P.shape[:2]
     o, used, rows = obs.observe(P.reshape(-1, 3), np.tile(np.arange(F), n), pd.reshape(-1, 3),
                                 None if trust is None else np.repeat(trust, F))
@@ -316,7 +331,7 @@ def _segment(obs: Observer, step: SegmentStep, P: np.ndarray, pd: np.ndarray, l:
     if rows is not None:
         rows = rows.reshape(n, F, 3, 4)
     d, _, _, ld_new = step(P, pd, o, has_o, np.full(n, (l - 1) * ls), np.full(n, l),
-                           with_ld=True, flow=rows)
+                           with_ld=True, flow=rows, lift=lift)
     return d, ld_new, has_o
 
 
@@ -348,6 +363,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     trusting = None     # the hairs growth.trust_decay applies to: a root deep in the hull
     if cfg.trust_decay > 0 and cfg.trust_root_depth > 0:
         trusting = volume.ld(roots.positions, 0) > cfg.trust_root_depth
+    lift = lift_ramps(volume, roots, cfg)
     if resume is not None:
         tips, prev = resume["tips"].copy(), resume["prev"].copy()
         count, active = resume["count"].copy(), resume["active"].copy()
@@ -386,7 +402,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         for lo in range(0, n, batch):
             b = slice(lo, min(n, lo + batch))
             d[b], ld_new[b], has_o[b] = _segment(obs, step, P[b], pd[b], l, ls,
-                                                 None if trusting is None else trusting[active[b]])
+                                                 None if trusting is None else trusting[active[b]],
+                                                 None if lift is None else lift[active[b]])
         new = P + ls * d
         off = None
         if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:

@@ -229,7 +229,8 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
  *              (R0 theta / Ls)^4), segments l >= 2
  *   12   E_B^S sqrt(alpha4) max(0, (A2 - ld(P_k + Ls d_k)) / (A2 - A1)), or (DEPTH_TERM)
  *        E_B^D sqrt(alpha4) max(0, (ld - D1) / DR) where ld > D1 >= A2 (not in the paper)
- *   13   E_B^H sqrt(alpha4 scalp_weight) max(0, (B2 - lh(P_k + Ls d_k)) / (B2 - B1))
+ *   13   E_B^H sqrt(alpha4 scalp_weight) max(0, (B2 - lh(P_k + Ls d_k)) / (B2 - B1)), B2 the
+ *        hair's own where the tips' w carries one (growth.lift_depth), else RB2
  *   14-16 E_F  sqrt(alpha5) (R_k (X_{k-1} - X_k) - t_k) / Ls, X_k = P_k + Ls d_k, k >= 1, with
  *              frame k's flow rows (R_k, t_k) from grow_observe (FLOW_TERM; zero rows: unseen)
  * ------------------------------------------------------------------------------------ */
@@ -288,6 +289,7 @@ inline void tangent_basis(const float3 d, float3 *e1, float3 *e2)
 typedef struct {
     float3 P, prev, o;
     float has_o;
+    float rb2;      /* E_B^H's ramp start for this hair: P's w where set (growth.lift_depth), else RB2 */
 #if FLOW_TERM
     float4 fr[3];   /* flow rows (R, t) of this frame */
 #endif
@@ -375,11 +377,12 @@ inline void linearize(const frame_in_t *in, const float3 *d, const float3 *e1, c
     }
 #endif
     const float4 fh = field_at(0, lhg, g, 0, x, 1.0f);
-    const float th2 = ((float)RB2 - fh.w) / ((float)RB2 - (float)RB1);
+    const float rb2 = in[k].rb2;
+    const float th2 = (rb2 - fh.w) / (rb2 - (float)RB1);
     if (th2 > 0.0f) {
         const float ch = sqrt((float)ALPHA4H);   /* alpha4 * scalp_weight */
         r[13] = ch * th2;
-        const float s = -ch * (float)LS / ((float)RB2 - (float)RB1);
+        const float s = -ch * (float)LS / (rb2 - (float)RB1);
         J[13][2] = s * dot(fh.xyz, a1); J[13][3] = s * dot(fh.xyz, a2);
     }
 #if FLOW_TERM
@@ -410,6 +413,7 @@ inline void load_frames(__global const float4 *P, __global const float4 *prev,
     for (int k = 0; k < NF; ++k) {
         const float4 o = obs[h * NF + k];
         in[k].P = P[h * NF + k].xyz;
+        in[k].rb2 = P[h * NF + k].w > 0.0f ? P[h * NF + k].w : (float)RB2;
         in[k].prev = prev[h * NF + k].xyz;
         in[k].o = o.xyz;
         in[k].has_o = o.w;

@@ -49,6 +49,9 @@ def test_paper_defaults():
     # a camera votes hair when hair lies within 2 mm of the tip's projection (docs/
     # DECISIONS.md, "Thin hair and the hair-label test"); 0 reads the pixel itself
     assert c.growth.hair_stop_reach == pytest.approx(2e-3)
+    # E_B^H's lift shrinks over roots whose hull is under 20 mm deep (docs/DECISIONS.md,
+    # "How far a hair rises: the lift follows the layer"); 0 gives b2 at every root
+    assert c.growth.lift_depth == pytest.approx(20e-3)
 
 
 def test_toml_round_trip(tmp_path):

@@ -139,6 +139,40 @@ def test_scalp_weight_scales_only_the_scalp_row(runtime):
         assert np.allclose(r2[i, :, 13], want, rtol=1e-3, atol=2e-3), i
 
 
+def test_each_hairs_lift_sets_its_own_scalp_ramp(runtime):
+    """A per-hair E_B^H ramp start (growth.lift_depth's, carried in the tips' w) moves row 13
+    only, to what the float64 reference gives with that hair's b2, with the slope to match;
+    every hair given growth.b2 is the same as no per-hair lift at all."""
+    rng = np.random.default_rng(29)
+    F, H = 3, 40
+    vol = _fields(rng, F)
+    vol.lh_field = vol.lh_field - np.float32(3e-3)
+    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    d = prev + rng.normal(0, 0.2, prev.shape)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    cfg = GrowthConfig(b2=3e-3)
+    step = SegmentStep(vol, F, cfg, runtime)
+    lift = rng.uniform(0.4e-3, 2.5e-3, H)
+    r0, J0, _ = step.linearize(P, prev, o, has_o, grown, segment, d)
+    r1, J1, _ = step.linearize(P, prev, o, has_o, grown, segment, d, lift=lift)
+    same = step.linearize(P, prev, o, has_o, grown, segment, d, lift=np.full(H, cfg.b2))
+    assert np.array_equal(same[0], r0) and np.array_equal(same[1], J0)
+    assert np.array_equal(np.delete(r1, 13, axis=2), np.delete(r0, 13, axis=2))
+    on = r1[:, :, 13] > 1e-3
+    assert on.sum() > 20 and (np.abs(r1[:, :, 13] - r0[:, :, 13]) > 1e-3).sum() > 20
+    for i in range(H):
+        c = GrowthConfig(b2=float(lift[i]))
+        want = residuals(d[i], P[i], prev[i], o[i], has_o[i], grown[i], segment[i], vol,
+                         c).reshape(F, -1)[:, 13]
+        assert np.allclose(r1[i, :, 13], want, rtol=1e-3, atol=2e-3), i
+    # the slope scales with 1 / b2 where the ramp is on in both
+    both = on & (r0[:, :, 13] > 1e-3)
+    ratio = J1[:, :, 13, 2][both] / J0[:, :, 13, 2][both]
+    want = np.broadcast_to((cfg.b2 / lift)[:, None], both.shape)[both]
+    big = np.abs(J0[:, :, 13, 2][both]) > 1e-3
+    assert big.sum() > 10 and np.allclose(ratio[big], want[big], rtol=1e-3)
+
+
 def test_depth_ramp_inside_the_surface_ramp_is_refused(runtime):
     """E_B^D and E_B^S share a residual row: a depth_free under a2 would overlap them."""
     vol = _fields(np.random.default_rng(0), 2)

@@ -10,8 +10,8 @@ import pytest
 
 import hairocl
 from hairocl.strands import (STOP_REASONS, end_counts, finish, hair_reach, label_stubs,
-                             noise_measure, noise_threshold, not_hair, reach_pixels, run_noise,
-                             trim_tips)
+                             lift_ramps, noise_measure, noise_threshold, not_hair,
+                             reach_pixels, run_noise, trim_tips)
 from hairocl.config import NoiseConfig
 from devices import DEVICE
 
@@ -161,6 +161,21 @@ def test_hair_label_vote_counts_only_the_cameras_that_see_the_tip():
     two = np.zeros((C, 1, 1, W), np.uint8)
     two[:2, 0, 0, 1] = 2
     assert not_hair(five, two, one, 0.5)[0, 0] and not not_hair(five, two, one, 0.4)[0, 0]
+
+
+def test_lift_follows_the_hull_depth_over_each_root():
+    """growth.lift_depth: b2 where the hull over the root is at least lift_depth deep, b2 in
+    proportion to the depth under it, never under a quarter of it; off (None) at 0."""
+    from types import SimpleNamespace
+    from hairocl.config import GrowthConfig
+    depth = np.array([30e-3, 12e-3, 6e-3, 3e-3, 1e-3, -1e-3])
+    volume = SimpleNamespace(ld=lambda p, f: p[:, 0].copy())
+    roots = SimpleNamespace(positions=np.stack([depth, np.zeros(6), np.zeros(6)], 1))
+    assert lift_ramps(volume, roots, GrowthConfig(lift_depth=0.0)) is None
+    got = lift_ramps(volume, roots, GrowthConfig(lift_depth=12e-3, b2=1.5e-3))
+    assert np.allclose(got, [1.5e-3, 1.5e-3, 0.75e-3, 0.375e-3, 0.375e-3, 0.375e-3])
+    got = lift_ramps(volume, roots, GrowthConfig(lift_depth=12e-3, b1=0.5e-3, b2=1.5e-3))
+    assert np.allclose(got[:3], [1.5e-3, 1.5e-3, 1.0e-3]) and (got > 0.5e-3).all()
 
 
 def test_hair_reach_grows_hair_labels_by_each_views_radius():
