@@ -115,17 +115,24 @@ def test_energy_no_worse_than_scipy(runtime, F, alpha5, depth):
     assert np.allclose(np.linalg.norm(d, axis=-1), 1, atol=1e-5)
 
 
+def _scalp_problem(rng, F: int = 3, H: int = 40):
+    """Fields, a random problem and directions near the previous ones, with the random lh
+    (0-6 mm) lowered 3 mm so that most tips are in a 3 mm E_B^H ramp."""
+    vol = _fields(rng, F)
+    vol.lh_field = vol.lh_field - np.float32(3e-3)
+    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
+    d = prev + rng.normal(0, 0.2, prev.shape)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return vol, (P, prev, o, has_o, grown, segment), d
+
+
 def test_scalp_weight_scales_only_the_scalp_row(runtime):
     """growth.scalp_weight multiplies E_B^H's weight (row 13) and nothing else, as in the
     float64 reference. The random lh (0-6 mm) is lowered 3 mm so that most tips are in its
     3 mm ramp."""
     rng = np.random.default_rng(23)
     F, H = 3, 40
-    vol = _fields(rng, F)
-    vol.lh_field = vol.lh_field - np.float32(3e-3)
-    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
-    d = prev + rng.normal(0, 0.2, prev.shape)
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    vol, (P, prev, o, has_o, grown, segment), d = _scalp_problem(rng, F, H)
     cfg1, cfg2 = (GrowthConfig(alpha4=4.0, b2=3e-3, scalp_weight=w) for w in (1.0, 0.3))
     r1 = SegmentStep(vol, F, cfg1, runtime).linearize(P, prev, o, has_o, grown, segment, d)[0]
     r2 = SegmentStep(vol, F, cfg2, runtime).linearize(P, prev, o, has_o, grown, segment, d)[0]
@@ -145,11 +152,7 @@ def test_each_hairs_lift_sets_its_own_scalp_ramp(runtime):
     every hair given growth.b2 is the same as no per-hair lift at all."""
     rng = np.random.default_rng(29)
     F, H = 3, 40
-    vol = _fields(rng, F)
-    vol.lh_field = vol.lh_field - np.float32(3e-3)
-    P, prev, o, has_o, grown, segment = _problem(rng, H, F)
-    d = prev + rng.normal(0, 0.2, prev.shape)
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    vol, (P, prev, o, has_o, grown, segment), d = _scalp_problem(rng, F, H)
     cfg = GrowthConfig(b2=3e-3)
     step = SegmentStep(vol, F, cfg, runtime)
     lift = rng.uniform(0.4e-3, 2.5e-3, H)
