@@ -306,14 +306,13 @@ def batch_size(rt, frames: int) -> int:
 LIFT_MIN = 0.25   # the least share of growth.b2's ramp a thin layer keeps
 
 
-def lift_ramps(volume: Volume, roots: Roots, cfg: GrowthConfig) -> np.ndarray | None:
-    """Each hair's E_B^H ramp start [R] (m), or None for growth.b2 everywhere: where the
-    hull over a root is thinner than growth.lift_depth, the lift off the scalp shrinks with
-    it (slicked, tied or short hair lies flat; a lift made for a deep layer carries it out
-    of the hull within a centimetre)."""
+def lift_ramps(depth: np.ndarray, cfg: GrowthConfig) -> np.ndarray | None:
+    """Each hair's E_B^H ramp start [R] (m) from the hull's depth over its root [R] (m), or
+    None for growth.b2 everywhere: where the hull over a root is thinner than
+    growth.lift_depth, the lift off the scalp shrinks with it (slicked, tied or short hair
+    lies flat; a lift made for a deep layer carries it out of the hull within a centimetre)."""
     if cfg.lift_depth <= 0:
         return None
-    depth = volume.ld(roots.positions, 0)
     scale = np.clip(depth / cfg.lift_depth, LIFT_MIN, 1.0)
     return (cfg.b1 + (cfg.b2 - cfg.b1) * scale).astype(np.float32)
 
@@ -360,10 +359,11 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     max_seg = max(1, int(np.floor(cfg.max_length / ls)))
     obs, step = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
     batch = cfg.batch_size if cfg.batch_size > 0 else batch_size(step.rt, F)
+    root_depth = volume.ld(roots.positions, 0)   # the hull's depth over each root, frame 0
     trusting = None     # the hairs growth.trust_decay applies to: a root deep in the hull
     if cfg.trust_decay > 0 and cfg.trust_root_depth > 0:
-        trusting = volume.ld(roots.positions, 0) > cfg.trust_root_depth
-    lift = lift_ramps(volume, roots, cfg)
+        trusting = root_depth > cfg.trust_root_depth
+    lift = lift_ramps(root_depth, cfg)
     if resume is not None:
         tips, prev = resume["tips"].copy(), resume["prev"].copy()
         count, active = resume["count"].copy(), resume["active"].copy()

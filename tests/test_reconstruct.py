@@ -166,15 +166,12 @@ def test_hair_label_vote_counts_only_the_cameras_that_see_the_tip():
 def test_lift_follows_the_hull_depth_over_each_root():
     """growth.lift_depth: b2 where the hull over the root is at least lift_depth deep, b2 in
     proportion to the depth under it, never under a quarter of it; off (None) at 0."""
-    from types import SimpleNamespace
     from hairocl.config import GrowthConfig
     depth = np.array([30e-3, 12e-3, 6e-3, 3e-3, 1e-3, -1e-3])
-    volume = SimpleNamespace(ld=lambda p, f: p[:, 0].copy())
-    roots = SimpleNamespace(positions=np.stack([depth, np.zeros(6), np.zeros(6)], 1))
-    assert lift_ramps(volume, roots, GrowthConfig(lift_depth=0.0)) is None
-    got = lift_ramps(volume, roots, GrowthConfig(lift_depth=12e-3, b2=1.5e-3))
+    assert lift_ramps(depth, GrowthConfig(lift_depth=0.0)) is None
+    got = lift_ramps(depth, GrowthConfig(lift_depth=12e-3, b2=1.5e-3))
     assert np.allclose(got, [1.5e-3, 1.5e-3, 0.75e-3, 0.375e-3, 0.375e-3, 0.375e-3])
-    got = lift_ramps(volume, roots, GrowthConfig(lift_depth=12e-3, b1=0.5e-3, b2=1.5e-3))
+    got = lift_ramps(depth, GrowthConfig(lift_depth=12e-3, b1=0.5e-3, b2=1.5e-3))
     assert np.allclose(got[:3], [1.5e-3, 1.5e-3, 1.0e-3]) and (got > 0.5e-3).all()
 
 
