@@ -109,8 +109,9 @@ def _classify(model: ColourModel, f: np.ndarray, smooth: float) -> np.ndarray:
     return post.argmax(axis=-1).astype(np.uint8)
 
 
-SKIN_MIN_SHARE = 0.1    # skin seeds under this share of the foreground's ...
-SKIN_SMOOTHER = 1.5     # ... and not this much smoother than hair (feature units): no skin class
+SKIN_MIN_SHARE = 0.2    # skin seeds under this share of the foreground's ...
+SKIN_SMOOTHER = 1.5     # ... not this much smoother than hair (feature units) ...
+SKIN_CHROMA = 0.55      # ... and this near the hair's chroma (a*, b* / 25): no skin class
 REFITS = 0              # refits of the model to its own labels (1 measured worse: it drifts)
 SEED_ERODE = 2           # px: seeds keep this far from the rule's label edges
 MODEL_SAMPLES = 200_000  # pixels drawn (over the capture's first frame) to fit the model
@@ -179,16 +180,21 @@ def _seeds(labels: np.ndarray, energy: np.ndarray) -> np.ndarray:
     return out
 
 
-def _no_skin(energy: np.ndarray, seeds: np.ndarray) -> bool:
+def _no_skin(feats: np.ndarray, seeds: np.ndarray) -> bool:
     """Whether what the rule's seeds call skin is lit hair: few of them (under
-    SKIN_MIN_SHARE of the foreground's seeds) and not clearly smoother than the hair seeds
-    (median texture energy less than SKIN_SMOOTHER below theirs). A head seen mostly from
-    behind then learns no skin class (a built-in wavy groom: hair IoU 0.68 -> 0.95)."""
-    skin, hair = energy[seeds == SKIN], energy[seeds == HAIR]
+    SKIN_MIN_SHARE of the foreground's seeds), not clearly smoother than the hair seeds
+    (median texture energy less than SKIN_SMOOTHER below theirs) and of the hair's own
+    chroma (medians of a*, b* within SKIN_CHROMA): a highlight is the hair's colour,
+    brighter. A head seen mostly from behind then learns no skin class (a built-in wavy
+    groom: hair IoU 0.68 -> 0.95), nor does a fringe lit from above (bangs: 0.73 -> 0.92),
+    while a blond groom's small face keeps its own (docs/DECISIONS.md, "Lit hair keyed as
+    skin"). feats: [N, 5] features of the seeds [N]."""
+    skin, hair = feats[seeds == SKIN], feats[seeds == HAIR]
     if not len(skin) or not len(hair):
         return False
+    ms, mh = np.median(skin, axis=0), np.median(hair, axis=0)
     return len(skin) < SKIN_MIN_SHARE * (len(skin) + len(hair)) and \
-        np.median(hair) - np.median(skin) < SKIN_SMOOTHER
+        mh[3] - ms[3] < SKIN_SMOOTHER and float(np.hypot(*(ms[1:3] - mh[1:3]))) < SKIN_CHROMA
 
 
 def fit_model(images: list[np.ndarray], cfg: SegmentConfig, seed: int = 0
@@ -218,7 +224,7 @@ def _fit(feats: list[np.ndarray], rule: list[np.ndarray], cfg: SegmentConfig, se
             xs.append(f.reshape(-1, f.shape[-1])[pick])
             ys.append(lab.ravel()[pick])
         x, y = np.concatenate(xs), np.concatenate(ys)
-        if _no_skin(x[:, 3], y):
+        if _no_skin(x, y):
             y = np.where(y == SKIN, 255, y)
         fitted = ColourModel(x, y)
         if not fitted.classes:

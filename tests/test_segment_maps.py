@@ -161,3 +161,26 @@ def test_small_skin_holes_in_hair_become_hair():
     assert (out[50:90, 24:50] == SKIN).all()
     changed = out != lab
     assert (lab[changed] == SKIN).all() and (out[changed] == HAIR).all()
+
+
+@pytest.mark.parametrize("share,smoother,chroma,lit", [
+    (0.15, 1.2, 0.10, True),    # a fringe's highlight: few, not smoother, the hair's chroma
+    (0.05, 1.0, 0.05, True),    # a head seen from behind: a few lit strands
+    (0.12, 1.0, 0.75, False),   # a blond groom's small face: its own chroma
+    (0.35, 1.2, 0.10, False),   # plenty of skin (a face in view)
+    (0.10, 2.0, 0.10, False),   # few, but clearly smoother than the hair: skin
+])
+def test_lit_hair_seeds_learn_no_skin_class(share, smoother, chroma, lit):
+    """_no_skin drops the skin class only when its seeds look like lit hair on all three
+    counts: few, not clearly smoother than the hair seeds, and of the hair's chroma."""
+    from hairocl.segment import _no_skin
+    rng = np.random.default_rng(3)
+    n_hair = 4000
+    n_skin = int(round(share * n_hair / (1 - share)))
+    hair = rng.normal([0.8, 0.4, 0.6, 0.0, 0.7], 0.15, (n_hair, 5))
+    direction = np.array([0.6, 0.8])                      # a chroma offset of unit length
+    skin = rng.normal([1.9, 0.4, 0.6, -smoother, 1.0], 0.15, (n_skin, 5))
+    skin[:, 1:3] += chroma * direction
+    feats = np.concatenate([hair, skin])
+    seeds = np.concatenate([np.full(n_hair, HAIR), np.full(n_skin, SKIN)]).astype(np.uint8)
+    assert _no_skin(feats, seeds) == lit
