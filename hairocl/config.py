@@ -315,6 +315,22 @@ class GrowthConfig:
                                           "docs/DECISIONS.md \"The hair-label vote\"); 1.01 turns it "
                                           "off (the paper)", lo=0.0, hi=2.0)
     unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule", gt=0.0)
+    unobserved_deep_length: float = _p(30e-3, "m", "the unobserved-stop window of a tip deeper "
+                                                  "than unobserved_deep_depth inside the hull "
+                                                  "in every frame: hair in front hides what "
+                                                  "runs inside the layer, and it comes back "
+                                                  "into view (fibermesh's standing hair, a "
+                                                  "ponytail's tie); 0: unobserved_length "
+                                                  "everywhere (not in the paper; docs/"
+                                                  "DECISIONS.md, 'Hair the cameras lose "
+                                                  "inside the layer')", lo=0.0)
+    unobserved_deep_depth: float = _p(3e-3, "m", "the depth inside the hull past which "
+                                                 "unobserved_deep_length applies", lo=0.0)
+    unobserved_cut: float = _p(0.5, "1", "a hair the unobserved stop ends is cut back to the "
+                                         "last segment at which at least this share of frames "
+                                         "observed an orientation: past it the hair was only "
+                                         "extrapolated (0: kept, as before the rule)", lo=0.0,
+                               hi=1.0)
     hair_stop_reach: float = _p(2e-3, "m", "the hair-label test counts a camera's vote as hair "
                                            "when a pixel within this distance of the tip's "
                                            "projection is labelled hair (in that view's whole "
@@ -351,6 +367,11 @@ class NoiseConfig:
                                        "its root sits on what one camera took for hair and the "
                                        "others do not (docs/DECISIONS.md, \"Stubs the hair-"
                                        "label test ended\"); 0 keeps them (the paper)", lo=0.0)
+    unobserved_stub: float = _p(10e-3, "m", "a hair the unobserved stop ended shorter than "
+                                            "this (after growth.unobserved_cut) is dropped: "
+                                            "the cameras lost it within a stub's length of "
+                                            "its root (docs/DECISIONS.md, \"Hair the cameras "
+                                            "lose inside the layer\"); 0 keeps them", lo=0.0)
 
 
 @dataclass

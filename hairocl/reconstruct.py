@@ -206,12 +206,13 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     segmentation, so that only hair pixels count), capture metadata and the report."""
     from .colour import view_colours
     t0 = time.perf_counter()
-    off_hair = 0
+    off_hair = unobserved = 0
     if stop is not None:
-        count, drop = end_counts(count, stop, config.noise, config.growth.segment_length)
-        off_hair = int(drop.sum())
+        count, drop, unseen = end_counts(count, stop, config.noise, config.growth.segment_length)
+        off_hair, unobserved = int(drop.sum()), int(unseen.sum())
     strands = finish(positions, count, config)
     strands.report["hairs_off_hair"] = off_hair
+    strands.report["hairs_unobserved_stub"] = unobserved
     strands.root_colours = view_colours(capture, positions, count, labels)
     if stop is not None:
         strands.report.update(growth_summary(count, stop, strands.root_index,

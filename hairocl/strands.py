@@ -160,7 +160,7 @@ def load_all_strands(out: str | Path) -> Strands:
     run = kept.report.get("config", {})
     ls = float(run.get("growth", {}).get("segment_length", GrowthConfig().segment_length))
     if stop is not None:
-        count, _ = end_counts(count, stop, run_noise(run.get("noise", {})), ls)
+        count, _, _ = end_counts(count, stop, run_noise(run.get("noise", {})), ls)
     noise = noise_measure(positions.astype(np.float64), count, ls).astype(np.float32)
     ok = count >= 2
     s = Strands(past_count_nan(positions, count), count.astype(np.int32), noise,
@@ -383,10 +383,17 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
     if labels is not None and cfg.hair_stop > 0:
         labels = hair_reach(labels, reach_pixels(volume, cfg.hair_stop_reach))
     window = max(1, int(round(cfg.unobserved_length / ls)))
+    deep_window = max(1, int(round(cfg.unobserved_deep_length / ls))) \
+        if cfg.unobserved_deep_length > 0 else window
+    ring = max(window, deep_window)
     if resume is not None and "missing" in resume:
         missing = resume["missing"].copy()
     else:
-        missing = np.zeros((R, window), np.float32)   # share of frames unobserved, last segments
+        missing = np.zeros((R, ring), np.float32)   # share of frames unobserved, last segments
+    if resume is not None and "observed_at" in resume:
+        observed_at = resume["observed_at"].copy()
+    else:           # the last segment each hair was observed at (growth.unobserved_cut)
+        observed_at = count.astype(np.int64) - 1
     bar = None
     if progress:
         from .progress import bar as progress_bar
@@ -410,16 +417,20 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
             off = not_hair(volume, labels, new, cfg.hair_stop)
         left = _stop(ld_new, cfg)
         stop = left | _stop(ld_new, cfg, off) if off is not None else left
-        missing[active, l % window] = 1.0 - has_o.mean(axis=1)
+        missing[active, l % ring] = 1.0 - has_o.mean(axis=1)
         seen[active] |= has_o.any(axis=1)
         unseen = np.zeros_like(stop)
-        if cfg.unobserved_stop <= 1.0 and l >= window:
-            unseen = missing[active].mean(axis=1) >= cfg.unobserved_stop
+        if cfg.unobserved_stop <= 1.0:
+            unseen = _unobserved(missing[active], l, ld_new, window, deep_window, cfg)
         code = np.where(left, 1, np.where(stop, 2, np.where(unseen, 3, 0)))
         stop |= unseen
         never = unseen & ~seen[active]
         code[never] = 4
         stop_code[active[stop]] = code[stop]
+        if cfg.unobserved_cut > 0:        # back to the last point the cameras held
+            observed_at[active[has_o.mean(axis=1) >= cfg.unobserved_cut]] = l
+            cut = active[code == 3]
+            count[cut] = np.minimum(count[cut], observed_at[cut] + 1)
         count[active[never]] = 1                   # finish() drops hairs of one point
         keep = ~stop
         grow_idx = active[keep]
@@ -437,12 +448,38 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
                 time.monotonic() - last_save >= checkpoint_seconds:
             checkpoint({"segment": np.int64(l), "tips": tips, "prev": prev, "count": count,
                         "active": active, "positions": np.stack(chunks, axis=2),
-                        "missing": missing, "stop": stop_code, "seen": seen})
+                        "missing": missing, "stop": stop_code, "seen": seen,
+                        "observed_at": observed_at})
             last_save = time.monotonic()
     if bar:
         bar.close()
     positions = np.stack(chunks, axis=2)             # [R, F, P, 3]
     return positions, count, stop_code
+
+
+def _unobserved(missing: np.ndarray, l: int, ld: np.ndarray, window: int, deep_window: int,
+                cfg: GrowthConfig) -> np.ndarray:
+    """bool [n]: the unobserved stop at segment l. A tip deeper than
+    growth.unobserved_deep_depth in every frame looks back over deep_window segments, others
+    over window: hair in front hides what runs inside the layer, and that hair comes back
+    into view further on; near the surface, a hair the cameras lose has left the hair."""
+    if deep_window == window:
+        k = np.full(len(missing), window)
+    else:
+        k = np.where(ld.min(axis=1) > cfg.unobserved_deep_depth, deep_window, window)
+    return (unobserved_share(missing, l, k) >= cfg.unobserved_stop) & (l >= k)
+
+
+def unobserved_share(missing: np.ndarray, l: int, k: np.ndarray) -> np.ndarray:
+    """[n]: the mean of each hair's last k[i] entries of its ring of unobserved shares
+    (missing [n, ring], segment l's entry at l % ring)."""
+    ring = missing.shape[1]
+    k = np.minimum(np.asarray(k), ring)
+    if np.all(k == ring):
+        return missing.mean(axis=1)
+    newest_first = missing[:, (l - np.arange(ring)) % ring]
+    sums = np.cumsum(newest_first, axis=1, dtype=np.float64)
+    return sums[np.arange(len(k)), k - 1] / k
 
 
 def trim_tips(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) -> np.ndarray:
@@ -464,22 +501,34 @@ def label_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
     return short & (np.asarray(stop) == STOP_REASONS.index("hair_label"))
 
 
+def unobserved_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
+                     ) -> np.ndarray:
+    """bool [R]: hairs the unobserved stop ended shorter than noise.unobserved_stub (after
+    growth.unobserved_cut took off what no camera held): the cameras followed them for
+    under a centimetre from the root, and then lost them."""
+    short = (np.asarray(count) - 1) * ls < cfg.unobserved_stub
+    return short & (np.asarray(stop) == STOP_REASONS.index("unobserved"))
+
+
 def end_counts(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """The point counts Eq. 10 sees, and which hairs were stubs the hair-label test ended:
-    tips trimmed (noise.tip_trim), those stubs cut to one point, which finish() drops. One
-    rule for `reconstruct` and for `export --max-noise`, so that both keep the same hairs."""
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The point counts Eq. 10 sees, and which hairs were stubs the hair-label test and the
+    unobserved stop ended: tips trimmed (noise.tip_trim), those stubs cut to one point,
+    which finish() drops. One rule for `reconstruct` and for `export --max-noise`, so that
+    both keep the same hairs."""
     count = trim_tips(count, stop, cfg, ls)
-    drop = label_stubs(count, stop, cfg, ls)
-    return np.where(drop, 1, count).astype(count.dtype), drop
+    off_hair = label_stubs(count, stop, cfg, ls)
+    unseen = unobserved_stubs(count, stop, cfg, ls)
+    return np.where(off_hair | unseen, 1, count).astype(count.dtype), off_hair, unseen
 
 
 def run_noise(values: dict) -> NoiseConfig:
     """The end rules a finished run used, from its report's [noise] section. A run from
-    before noise.label_stub existed kept its stubs: a missing value is 0, not today's
-    default."""
+    before noise.label_stub (or noise.unobserved_stub) existed kept its stubs: a missing
+    value is 0, not today's default."""
     return NoiseConfig(tip_trim=float(values.get("tip_trim", 0.0)),
-                       label_stub=float(values.get("label_stub", 0.0)))
+                       label_stub=float(values.get("label_stub", 0.0)),
+                       unobserved_stub=float(values.get("unobserved_stub", 0.0)))
 
 
 def past_count_nan(positions: np.ndarray, count: np.ndarray) -> np.ndarray:

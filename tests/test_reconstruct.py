@@ -45,6 +45,7 @@ def test_strands_keep_the_contract(result, tmp_path):
     assert set(rep["seconds"]) == {"segment", "orientation", "volume", "roots", "growth", "noise"}
     assert rep["hairs_kept"] == H and "config" in rep and rep["device"]
     assert 0 <= rep["hairs_off_hair"] <= rep["hairs_grown"] - H       # dropped, not kept
+    assert 0 <= rep["hairs_off_hair"] + rep["hairs_unobserved_stub"] <= rep["hairs_grown"] - H
 
 
 @pytest.mark.slow
@@ -175,6 +176,73 @@ def test_lift_follows_the_hull_depth_over_each_root():
     assert np.allclose(got[:3], [1.5e-3, 1.5e-3, 1.0e-3]) and (got > 0.5e-3).all()
 
 
+class _DepthOnlyVolume:
+    """What grow() asks of a volume when the machinery is given and no labels are: the
+    frame count, and the hull's depth over the roots."""
+
+    def __init__(self, frames: int):
+        self.occupancy = np.zeros((frames, 1, 1, 1), bool)
+
+    def ld(self, points, frame):
+        return np.full(len(points), 20e-3)
+
+
+def test_unobserved_stop_looks_further_inside_the_layer_and_cuts_the_unseen_tail(monkeypatch):
+    """growth.unobserved_deep_length / _depth / _cut, with the segment step scripted: three
+    hairs observed for 20 segments, then lost. Near the hull's surface (2 mm) the 10 mm
+    window ends the hair after 11 unobserved segments; 10 mm inside, the 30 mm window waits
+    35; a deep hair seen again after 24 runs on to max_length. The cut takes each ended hair
+    back to its last observed point; with the three off, every hair ends as before."""
+    import hairocl.strands as S
+    from hairocl.roots import Roots
+    F, seen_again = 2, 45
+    depth = np.array([2e-3, 10e-3, 10e-3])
+
+    def scripted(obs, step, P, pd, l, ls, trust=None, lift=None):
+        hair = np.rint(P[:, 0, 1] * 1e3).astype(int)     # each root's y is its index (mm)
+        n = len(P)
+        d = np.zeros((n, F, 3), np.float32)
+        d[..., 0] = 1.0
+        observed = (l <= 20) | ((hair == 2) & (l >= seen_again))
+        return d, np.repeat(depth[hair][:, None], F, 1).astype(np.float32), \
+            np.repeat(observed[:, None], F, 1)
+
+    monkeypatch.setattr(S, "_segment", scripted)
+    pos = np.array([[0.0, i * 1e-3, 0.0] for i in range(3)])
+    z = np.tile([0.0, 0.0, 1.0], (3, 1))
+    roots = Roots(pos, np.tile([1.0, 0.0, 0.0], (3, 1)), z, z, np.zeros(3, np.int32),
+                  np.ones(3, bool))
+    theta = np.zeros((F, 1, 1, 1), np.float32)
+    base = ["growth.batch_size=64", "growth.max_length=0.0565"]      # 70 segments of 0.8 mm
+
+    def run(*sets):
+        cfg = hairocl.Config().with_overrides(base + list(sets))
+        _, count, stop = S.grow(_DepthOnlyVolume(F), roots, theta, theta, cfg,
+                                progress=False, machinery=(None, None))
+        return count.tolist(), [STOP_REASONS[c] for c in stop]
+
+    unobserved, done = "unobserved", "max_length"
+    assert run("growth.unobserved_deep_length=0", "growth.unobserved_cut=0") == \
+        ([31, 31, 31], [unobserved] * 3)
+    assert run("growth.unobserved_deep_length=0.03", "growth.unobserved_deep_depth=0.005",
+               "growth.unobserved_cut=0") == ([31, 55, 71], [unobserved, unobserved, done])
+    assert run("growth.unobserved_deep_length=0.03", "growth.unobserved_deep_depth=0.005",
+               "growth.unobserved_cut=0.5") == ([21, 21, 71], [unobserved, unobserved, done])
+
+
+def test_unobserved_share_is_the_mean_of_each_hairs_last_k_segments():
+    """unobserved_share against a direct loop over a ring of random shares."""
+    from hairocl.strands import unobserved_share
+    rng = np.random.default_rng(11)
+    ring = 9
+    missing = rng.random((40, ring)).astype(np.float32)
+    for l in (8, 9, 23):
+        k = rng.integers(1, ring + 1, 40)
+        want = [np.mean([missing[i, (l - j) % ring] for j in range(k[i])]) for i in range(40)]
+        assert np.allclose(unobserved_share(missing, l, k), want, rtol=0, atol=1e-6)
+    assert np.allclose(unobserved_share(missing, 5, np.full(40, ring)), missing.mean(axis=1))
+
+
 def test_hair_reach_grows_hair_labels_by_each_views_radius():
     """growth.hair_stop_reach: hair (2) grows over the other labels by each view's radius in
     pixels, as a Euclidean disc to within the half pixel a digital disc takes; nothing else
@@ -262,10 +330,31 @@ def test_label_stubs_are_the_short_hairs_the_hair_label_test_ended():
     assert np.array_equal(got, want) and got.sum() == 2      # 0.8 and 8.8 mm; 10.4 mm stays
     assert not label_stubs(count, stop, NoiseConfig(label_stub=0.0), Ls).any()
     # what reconstruct and export --max-noise both apply: the stubs cut to one point
-    ended, drop = end_counts(count, stop, NoiseConfig(label_stub=10e-3), Ls)
+    ended, drop, unseen = end_counts(count, stop, NoiseConfig(label_stub=10e-3,
+                                                              unobserved_stub=0.0), Ls)
     assert np.array_equal(drop, want) and np.array_equal(ended, np.where(want, 1, count))
+    assert not unseen.any()
     # a result written before the parameter existed kept its stubs
     assert run_noise({}).label_stub == 0.0 and run_noise({"label_stub": 0.01}).label_stub == 0.01
+
+
+def test_unobserved_stubs_are_the_short_hairs_the_unobserved_stop_ended():
+    """noise.unobserved_stub marks the hairs the unobserved stop ended short (the cut took
+    them back to a stub), and end_counts drops them beside the hair-label stubs; 0 marks
+    none, and a result from before the parameter keeps them."""
+    from hairocl.strands import unobserved_stubs
+    Ls = 0.8e-3
+    stop = np.repeat(np.arange(len(STOP_REASONS)), 4).astype(np.int8)
+    count = np.tile(np.array([2, 12, 14, 40], np.int32), len(STOP_REASONS))
+    cfg = NoiseConfig(label_stub=10e-3, unobserved_stub=10e-3)
+    want = (stop == STOP_REASONS.index("unobserved")) & ((count - 1) * Ls < 10e-3)
+    assert np.array_equal(unobserved_stubs(count, stop, cfg, Ls), want) and want.sum() == 2
+    assert not unobserved_stubs(count, stop, NoiseConfig(unobserved_stub=0.0), Ls).any()
+    ended, off_hair, unseen = end_counts(count, stop, cfg, Ls)
+    assert np.array_equal(unseen, want) and not (off_hair & unseen).any()
+    assert np.array_equal(ended, np.where(want | off_hair, 1, count))
+    assert run_noise({}).unobserved_stub == 0.0
+    assert run_noise({"unobserved_stub": 0.01}).unobserved_stub == 0.01
 
 
 def test_static_capture(tmp_path):
