@@ -271,7 +271,8 @@ STOP_REASONS = ("max_length", "left_volume", "hair_label", "unobserved", "never_
 """Why a hair stopped growing (report.json's stop_reasons; grow's stop codes index this):
 it reached growth.max_length; its tip left the hair volume (the stop rule on ld); its tip
 left what the cameras label hair (growth.hair_stop); no two cameras saw it over the last
-growth.unobserved_length (growth.unobserved_stop); or that happened before any camera pair
+growth.unobserved_length, or growth.unobserved_deep_length deep in the hull
+(growth.unobserved_stop; cut back by growth.unobserved_cut); or that happened before any camera pair
 ever saw it: nothing of it was measured, only extrapolated from its root, and it is
 dropped (a stub of exactly the window's length on the side the rig does not see)."""
 
