@@ -418,7 +418,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
             off = not_hair(volume, labels, new, cfg.hair_stop)
         left = _stop(ld_new, cfg)
         stop = left | _stop(ld_new, cfg, off) if off is not None else left
-        missing[active, l % ring] = 1.0 - has_o.mean(axis=1)
+        observed = has_o.mean(axis=1)             # share of frames with an orientation
+        missing[active, l % ring] = 1.0 - observed
         seen[active] |= has_o.any(axis=1)
         unseen = np.zeros_like(stop)
         if cfg.unobserved_stop <= 1.0:
@@ -429,7 +430,7 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         code[never] = 4
         stop_code[active[stop]] = code[stop]
         if cfg.unobserved_cut > 0:        # back to the last point the cameras held
-            observed_at[active[has_o.mean(axis=1) >= cfg.unobserved_cut]] = l
+            observed_at[active[observed >= cfg.unobserved_cut]] = l
             cut = active[code == 3]
             count[cut] = np.minimum(count[cut], observed_at[cut] + 1)
         count[active[never]] = 1                   # finish() drops hairs of one point
@@ -494,12 +495,18 @@ def trim_tips(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) 
     return np.where(ended, np.maximum(1, count - cut), count).astype(count.dtype)
 
 
+def _short_ended(count: np.ndarray, stop: np.ndarray, reason: str, limit: float, ls: float
+                 ) -> np.ndarray:
+    """bool [R]: hairs the stop rule `reason` (STOP_REASONS) ended shorter than limit (m)."""
+    short = (np.asarray(count) - 1) * ls < limit
+    return short & (np.asarray(stop) == STOP_REASONS.index(reason))
+
+
 def label_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) -> np.ndarray:
     """bool [R]: hairs the hair-label test ended shorter than noise.label_stub. The root
     was kept because its fronto-parallel camera labels it hair; when most cameras that see
     the hair's first millimetres do not, the root is on skin or background mislabelled."""
-    short = (np.asarray(count) - 1) * ls < cfg.label_stub
-    return short & (np.asarray(stop) == STOP_REASONS.index("hair_label"))
+    return _short_ended(count, stop, "hair_label", cfg.label_stub, ls)
 
 
 def unobserved_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
@@ -507,8 +514,7 @@ def unobserved_stubs(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: 
     """bool [R]: hairs the unobserved stop ended shorter than noise.unobserved_stub (after
     growth.unobserved_cut took off what no camera held): the cameras followed them for
     under a centimetre from the root, and then lost them."""
-    short = (np.asarray(count) - 1) * ls < cfg.unobserved_stub
-    return short & (np.asarray(stop) == STOP_REASONS.index("unobserved"))
+    return _short_ended(count, stop, "unobserved", cfg.unobserved_stub, ls)
 
 
 def end_counts(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float
