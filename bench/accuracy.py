@@ -74,11 +74,15 @@ SETS = {
 
 
 def make(groom: Groom, look: str, s: dict, work: Path, seed: int = 1) -> Path:
-    """The capture of one groom in one look (masks withheld), made once."""
+    """The capture of one groom in one look (masks withheld), made once. It is rendered
+    into a ``.partial`` folder and moved into place when whole, so that a render cut off
+    (a dev-set capture takes most of an hour on two cores) is made again, not reused."""
     import hairocl
-    path = work / f"{groom.name}-{look}-{s['cameras']}c{s['width']}-f{s['frames']}"
-    if (path / "capture.toml").is_file():
-        return path
+    final = work / f"{groom.name}-{look}-{s['cameras']}c{s['width']}-f{s['frames']}"
+    if (final / "capture.toml").is_file():
+        return final
+    path = final.with_name(final.name + ".partial")
+    shutil.rmtree(path, ignore_errors=True)
     t0 = time.perf_counter()
     common = dict(cameras=s["cameras"], width=s["width"], height=s["height"], frames=s["frames"],
                   look=look, seed=seed, withhold_masks=True, progress=False)
@@ -91,8 +95,9 @@ def make(groom: Groom, look: str, s: dict, work: Path, seed: int = 1) -> Path:
             head_mesh=DEVSET / groom.head if groom.head else None, units=groom.units,
             up=groom.up, face=groom.face,
             follow=max(1, int(round(groom.follow * s["follow_scale"]))), **common)
-    print(f"synth {path.name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    return path
+    path.rename(final)
+    print(f"synth {final.name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return final
 
 
 def true_orientation(cam, positions: np.ndarray) -> np.ndarray:

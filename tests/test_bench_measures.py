@@ -155,3 +155,30 @@ def test_oracle_puts_the_truth_in_place_of_the_maps_and_the_roots(prepared):
     assert len(np.unique(owner[masked & seen])) < len(G0)     # the draw did leave hairs out
     np.testing.assert_array_equal(true_roots(cap, 150, seed=1).positions, r.positions)
     assert not np.array_equal(true_roots(cap, 150, seed=2).positions, r.positions)
+
+
+def test_accuracy_capture_cut_off_is_made_again_not_reused(tmp_path, monkeypatch):
+    """A render stopped halfway (capture.toml written, frames missing) must not pass for a
+    made capture on the next run: make() renders into NAME.partial and renames when whole."""
+    from bench import accuracy
+    calls = []
+
+    def render(path, preset, **kw):
+        calls.append(Path(path).name)
+        Path(path).mkdir(parents=True)
+        (Path(path) / "capture.toml").write_text("frames = 2\n")
+        if len(calls) == 1:
+            raise KeyboardInterrupt          # cut off after the manifest, before the images
+        (Path(path) / "images").mkdir()
+
+    monkeypatch.setattr(hairocl.synth, "make_capture", render)
+    s = accuracy.SETS["quick"]
+    with pytest.raises(KeyboardInterrupt):
+        accuracy.make(accuracy.GROOMS["wavy"], "studio", s, tmp_path)
+    assert [p.name for p in tmp_path.iterdir()] == ["wavy-studio-6c640-f2.partial"]
+    path = accuracy.make(accuracy.GROOMS["wavy"], "studio", s, tmp_path)
+    assert path.name == "wavy-studio-6c640-f2" and (path / "images").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["wavy-studio-6c640-f2"]
+    assert calls == ["wavy-studio-6c640-f2.partial"] * 2
+    assert accuracy.make(accuracy.GROOMS["wavy"], "studio", s, tmp_path) == path   # reused
+    assert len(calls) == 2
