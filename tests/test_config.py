@@ -20,9 +20,10 @@ def test_paper_defaults():
     assert (o.filter, o.wavelengths, o.elongation, o.scales, o.radius_sigmas) == \
         ("gabor", [4.0, 8.0], 2.0, "sum", 4.0)
     assert c.growth.distance == "chord" and c.growth.stop == "paper"
-    # directions over the whole sphere: 10,000 give 3,414 roots on the paper rig, nearer the
-    # paper's 5,000 grown fibres than 5,000 directions (1,689 roots) were
-    assert c.roots.count == 10000
+    # directions over the whole sphere: 10,000 gave 3,414 roots on the paper rig, nearer the
+    # paper's 5,000 grown fibres than 5,000 directions (1,689 roots) were; 20,000 (issue 14,
+    # docs/DECISIONS.md "More roots"): recall rose on every groom measured, precision held
+    assert c.roots.count == 20000
     # E_B's ramps weighed apart (docs/DECISIONS.md "E_B^H weighed apart from E_B^S"): the
     # paper has one weight; the scalp ramp's is 5 and 1.5 mm wide, the hull ramp's stays 3
     assert c.growth.alpha4 == pytest.approx(3.0) and c.growth.a2 == pytest.approx(3e-3)

@@ -66,7 +66,9 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     roots added behind cost it precision; the floors stay (docs/DECISIONS.md). Stubs the
     hair-label test ended dropped and its vote at 0.4 (fourth and fifth stops of 2026-12-17):
     P 0.676, R 0.847, F1 0.752, length 1.06; the unobserved stop at 0.9 (same stop):
-    P 0.672, R 0.848, F1 0.750, length 1.08: the floors stay."""
+    P 0.672, R 0.848, F1 0.750, length 1.08: the floors stay. 20,000 root directions
+    (fourth stop of 2026-12-20; 10,000 measured P 0.672, R 0.856, F1 0.753 just before):
+    P 0.667, R 0.882, F1 0.759, length 1.09, jitter 0.46 mm: the floors stay."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
