@@ -189,8 +189,8 @@ class RootsConfig:
 
     count: int = _p(20000, "count", "Saff-Kuijlaars directions over the whole sphere cast onto "
                     "the scalp (about a third land in the scalp region a one-sided rig faces); "
-                    "coverage, not per-hair accuracy: 10,000 -> 20,000 raised F1 on all 26 "
-                    "quick-rig runs measured (+0.027 mean), precision unchanged, for twice "
+                    "coverage, not per-hair accuracy: 10,000 -> 20,000 raised F1 on all 29 "
+                    "quick-rig runs measured (+0.026 mean), precision unchanged, for twice "
                     "the growth time (docs/DECISIONS.md, 'More roots')", lo=1, hi=10_000_000)
     scalp_polar_max: float = _p(100.0, "deg", "scalp region of a whole head: polar angle from up", lo=0.0, hi=180.0)
     scalp_polar_back: float = _p(120.0, "deg", "the same limit straight behind the face: the "
