@@ -158,3 +158,27 @@ def test_styles_long_bangs_ponytail():
     tie = head.centre - head.face * head.radii[1] * 1.02 + head.up * head.radii[2] * 0.1
     near = np.linalg.norm(points(made["ponytail"]) - tie, axis=2).min(axis=1)
     assert np.mean(near < 2 * PONYTAIL_RADIUS) > 0.9
+
+
+def test_render_cut_off_leaves_no_capture(tmp_path, monkeypatch):
+    """capture.toml is written last: a render stopped halfway leaves a folder that
+    load_capture refuses by name, not a capture with frames missing."""
+    import hairocl.synth as synth
+    from hairocl.errors import CaptureError
+    done = []
+
+    def cut_off(job):
+        if done:
+            raise KeyboardInterrupt
+        done.append(job)
+        return real(job)
+
+    real = synth._render_job
+    monkeypatch.setattr(synth, "_render_job", cut_off)
+    out = tmp_path / "cap"
+    with pytest.raises(KeyboardInterrupt):
+        synth.make_capture(out, "small", progress=False, workers=1, hairs=60, frames=2,
+                           cameras=2, width=80, height=60)
+    assert len(done) == 1 and not (out / "capture.toml").exists()
+    with pytest.raises(CaptureError, match="capture.toml"):
+        hairocl.load_capture(out)

@@ -200,7 +200,6 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
         frames = list(run(_animate_job, range(spec.frames)))
         pos = np.stack(frames, axis=1).astype(np.float32)  # [S, F, P, 3]; 0.1 µm at 2 m
         hvs = list(run(_head_job, range(len(cams))))
-        atomic_write_text(out / "capture.toml", _capture_toml(spec, head, preset))
         write_cameras_json(cams, out / "cameras.json")
         mesh = head.mesh()
         atomic_write_bytes(out / "scalp.obj", write_obj(None, mesh.vertices, mesh.faces))
@@ -223,6 +222,8 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
                   else map(_render_job, jobs)):
             if bar:
                 bar.update()
+        # the manifest last: a render cut off leaves a folder no loader takes for a capture
+        atomic_write_text(out / "capture.toml", _capture_toml(spec, head, preset))
     finally:
         if bar:
             bar.close()
