@@ -188,7 +188,7 @@ class RootsConfig:
     """Hair roots and initial directions (paper §4, ALGORITHM.md)."""
 
     count: int = _p(20000, "count", "Saff-Kuijlaars directions over the whole sphere cast onto "
-                    "the scalp (about a third land in the scalp region a one-sided rig faces); "
+                    "the scalp (about 40% land in the scalp region a one-sided rig faces); "
                     "coverage, not per-hair accuracy: 10,000 -> 20,000 raised F1 on all 29 "
                     "quick-rig runs measured (+0.026 mean), precision unchanged, for twice "
                     "the growth time (docs/DECISIONS.md, 'More roots')", lo=1, hi=10_000_000)
