@@ -217,6 +217,14 @@ class RootsConfig:
                                        "heuristic alone ('heuristic')", choices=("observed", "heuristic"))
     brow_elevation: float = _p(20.0, "deg", "the brow: elevation above the horizontal through "
                                             "the scalp centre (ALGORITHM.md leaves it unnamed)", lo=-90.0, hi=90.0)
+    hair_reach: float = _p(2e-3, "m", "a candidate counts as hair when a pixel within this "
+                                      "distance of its projection is labelled hair (whole pixels "
+                                      "at the hull's centre, as growth.hair_stop_reach reads a "
+                                      "tip): sparse hair shows skin between strands a pixel wide, "
+                                      "and one pixel per root lost 2 of 3 of its roots (F1 0.570 "
+                                      "-> 0.670 with masks given; 23 other runs within 0.002; "
+                                      "not in the paper; 0: the pixel itself; docs/DECISIONS.md, "
+                                      "'Roots of sparse hair')", lo=0.0, hi=0.02)
     unfaced: bool = _p(False, "flag", "keep candidates in the scalp region that no camera faces "
                                       "(no mask can say hair or not there)")
 

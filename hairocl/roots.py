@@ -265,13 +265,18 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         best = np.where(ok, facing, best)
         cam_of = np.where(ok, j, cam_of)
     label = np.full(len(locs), 255, np.uint8)
+    test = labels[:, :1]
+    if volume is not None and cfg.hair_reach > 0:
+        from .segment import hair_reach
+        from .volume import reach_pixels
+        test = hair_reach(test, reach_pixels(volume, cfg.hair_reach))
     for j in np.unique(cam_of[cam_of >= 0]):
         sel = cam_of == j
         c = capture.cameras[j]
         px = np.rint(c.project(locs[sel])).astype(np.int64)
         px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
         px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
-        label[sel] = labels[j, 0][px[:, 1], px[:, 0]]
+        label[sel] = test[j, 0][px[:, 1], px[:, 0]]
     hair = label == HAIR
     face = capture.face
     if whole_head and face is None:

@@ -243,6 +243,25 @@ def adaptive_key(image: np.ndarray, model: ColourModel | None, cfg: SegmentConfi
     return _model_labels(model, features(rgb), cfg)
 
 
+def hair_reach(labels: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Labels [C, F, H, W] with hair (2) grown by radius[C] pixels over the other labels,
+    for the hair-label tests of growth and roots: a strand is far under a pixel wide, and a
+    tip or a root a millimetre or two off its line in a view is still on it (sparse hair:
+    its pixels are all edges, with skin between)."""
+    if not np.any(np.asarray(radius) > 0):
+        return labels
+    import cv2
+    out = labels.copy()
+    for j in range(labels.shape[0]):
+        if radius[j] <= 0:
+            continue
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(radius[j]) + 1,) * 2)
+        for f in range(labels.shape[1]):
+            grown = cv2.dilate((labels[j, f] == HAIR).astype(np.uint8), k).astype(bool)
+            out[j, f][grown] = HAIR
+    return out
+
+
 def capture_segment_config(capture: Capture, config: Config | SegmentConfig | None) -> SegmentConfig:
     """The keying settings: the config's, with the capture's ``[chroma]`` table over them."""
     base = config.segment if isinstance(config, Config) else (config or SegmentConfig())

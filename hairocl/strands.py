@@ -20,7 +20,8 @@ from .growth import SegmentStep
 from .io import atomic_write_text, save_npz
 from .observe import Observer
 from .roots import Roots
-from .volume import Volume
+from .segment import hair_reach
+from .volume import Volume, reach_pixels
 
 
 FORMATS = ("data", "usd", "hair", "ply")   # what Strands.save writes by default
@@ -221,35 +222,6 @@ def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: 
         seen = vis.sum(axis=1)
         share = (hair & vis).sum(axis=1) / np.maximum(seen, 1)
         out[:, k] = (seen > 0) & (share < min_share)
-    return out
-
-
-def reach_pixels(volume: Volume, reach: float) -> np.ndarray:
-    """Per camera, the pixels within ``reach`` (m) at the hull's centre: reach over the
-    pixel's size there, rounded down, int [C] (a view whose pixels are coarser gets 0)."""
-    from .volume import pixels_per_metre
-    px = reach * pixels_per_metre(volume.cameras, volume.grid)
-    out = np.zeros(len(px), np.int64)
-    seen = np.isfinite(px)
-    out[seen] = np.floor(px[seen] + 1e-9)
-    return out
-
-
-def hair_reach(labels: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Labels [C, F, H, W] with hair (2) grown by radius[C] pixels over the other labels,
-    for the hair-label test: a strand is far under a pixel wide, and a tip a millimetre or
-    two off its line in a view is still on it (sparse hair: its pixels are all edges)."""
-    if not np.any(np.asarray(radius) > 0):
-        return labels
-    import cv2
-    out = labels.copy()
-    for j in range(labels.shape[0]):
-        if radius[j] <= 0:
-            continue
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(radius[j]) + 1,) * 2)
-        for f in range(labels.shape[1]):
-            grown = cv2.dilate((labels[j, f] == 2).astype(np.uint8), k).astype(bool)
-            out[j, f][grown] = 2
     return out
 
 

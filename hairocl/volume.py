@@ -269,6 +269,16 @@ def pixels_per_metre(cams: list[Camera], grid: Grid) -> np.ndarray:
         return np.where(z > 1e-6, fx / np.maximum(z, 1e-6), np.inf)
 
 
+def reach_pixels(volume: Volume, reach: float) -> np.ndarray:
+    """Per camera, the pixels within ``reach`` (m) at the hull's centre: reach over the
+    pixel's size there, rounded down, int [C] (a view whose pixels are coarser gets 0)."""
+    px = reach * pixels_per_metre(volume.cameras, volume.grid)
+    out = np.zeros(len(px), np.int64)
+    seen = np.isfinite(px)
+    out[seen] = np.floor(px[seen] + 1e-9)
+    return out
+
+
 def auto_depth_scale(cams: list[Camera], grid: Grid) -> int:
     """Depth-map downsampling: the largest whole number of pixels that a voxel spans in
     every camera at the grid's centre (at least 1), so a depth pixel is no larger than a voxel."""

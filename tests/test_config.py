@@ -39,6 +39,9 @@ def test_paper_defaults():
     # below that cap, roots where the hull is at most 1.2x as thick as over the cap
     # (docs/DECISIONS.md "Where the hairline lies"); 0 is the cap alone
     assert r.beyond_cap == pytest.approx(1.2)
+    # a candidate root is hair when hair lies within 2 mm of its projection, as the growth's
+    # hair-label test reads a tip (docs/DECISIONS.md, "Roots of sparse hair"); 0: the pixel
+    assert r.hair_reach == pytest.approx(2e-3)
     # stubs the hair-label test ended are dropped (docs/DECISIONS.md "Stubs the hair-label
     # test ended"): 10 mm, the issue's stub length; 0 keeps them as the paper would
     assert c.noise.label_stub == pytest.approx(10e-3) and c.noise.tip_trim == 0.0

@@ -237,6 +237,34 @@ def test_roots_below_the_cap_need_a_hull_as_thin_as_the_crowns():
         assert want[below].sum() > 50
 
 
+def test_sparse_hair_keeps_its_roots_within_the_hair_reach(small_volume):
+    """roots.hair_reach: a candidate whose pixel is skin but lies within the reach of a hair
+    pixel is labelled hair, as growth's hair-label test reads it. Sparse hair shows skin
+    between its strands (a one-pixel strand at VGA); here every other pixel of frame 0's hair
+    becomes skin, which halves the roots at reach 0 and restores every one at one pixel."""
+    from hairocl.volume import reach_pixels
+    cap, vol = small_volume
+    labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)]
+                       for j in range(cap.n_cameras)])
+    cfg = lambda reach: Config().with_overrides([f"roots.hair_reach={reach}",  # noqa: E731
+                                                 "roots.initial=heuristic"])
+    px = reach_pixels(vol, 3e-3)
+    assert np.all(px == 1) and np.all(reach_pixels(vol, 2e-3) == 0)   # 2.2 mm pixels here
+    sparse = labels.copy()
+    yy, xx = np.mgrid[0:labels.shape[2], 0:labels.shape[3]]
+    sparse[:, 0][(sparse[:, 0] == 2) & ((yy + xx) % 2 == 1)[None]] = 1
+    full = roots(cap, vol, labels, cfg(0))
+    thin = roots(cap, vol, sparse, cfg(0))
+    reached = roots(cap, vol, sparse, cfg(3e-3))
+    assert 0.35 < len(thin) / len(full) < 0.65, (len(thin), len(full))
+    # every root of the solid masks comes back; what the reach adds lies at the hair's edge
+    have = {tuple(p) for p in reached.positions.round(9)}
+    assert all(tuple(p) in have for p in full.positions.round(9))
+    assert len(full) <= len(reached) < 1.1 * len(full)
+    # below the reach's whole pixel nothing changes
+    assert np.array_equal(roots(cap, vol, sparse, cfg(2e-3)).positions, thin.positions)
+
+
 def test_observed_root_directions(small_volume, small_capture_dir):
     cap, vol = small_volume
     labels = np.stack([[cap.mask(j, k) for k in range(cap.n_frames)]
