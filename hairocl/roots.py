@@ -3,8 +3,9 @@
 Saff-Kuijlaars directions from a centre inside the scalp; a ray along each meets the
 scalp mesh (embree) at a candidate root. It is kept inside the scalp region and where
 the hair mask of its most fronto-parallel camera (the one facing it most squarely) says
-hair in frame 0; on a whole head, also below the scalp cap where the hull over it is as
-thick as over the cap (hair grown low on the head, not hanging over bare skin). The
+hair in frame 0 within roots.hair_reach of its pixel (sparse hair: strands over skin);
+on a whole head, also below the scalp cap where the hull over it is as thick as over the
+cap (hair grown low on the head, not hanging over bare skin). The
 initial direction is the observed orientation at the root (Eq. 1-2) where there is one,
 signed like the paper's heuristic and kept out of the scalp; else the heuristic about the
 capture's up axis. Roots are fixed to the scalp, taken from frame 0.
@@ -232,7 +233,8 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
     (frame 0's orientation maps, computed on ``device`` unless ``maps`` = (theta,
     confidence) [1, C, H, W] is given); without one, from the paper's heuristic.
     """
-    from .segment import segment
+    from .segment import hair_reach, segment
+    from .volume import reach_pixels
     cfg = (config or Config()).roots
     if labels is None:
         labels = segment(capture, config)
@@ -265,10 +267,8 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         best = np.where(ok, facing, best)
         cam_of = np.where(ok, j, cam_of)
     label = np.full(len(locs), 255, np.uint8)
-    test = labels[:, :1]
+    test = labels[:, :1]              # frame 0's labels, hair grown by roots.hair_reach
     if volume is not None and cfg.hair_reach > 0:
-        from .segment import hair_reach
-        from .volume import reach_pixels
         test = hair_reach(test, reach_pixels(volume, cfg.hair_reach))
     for j in np.unique(cam_of[cam_of >= 0]):
         sel = cam_of == j
