@@ -266,20 +266,22 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         ok = (z > 0) & c.in_image(uv) & (facing > 0) & (facing > best)
         best = np.where(ok, facing, best)
         cam_of = np.where(ok, j, cam_of)
-    label = np.full(len(locs), 255, np.uint8)
-    test = labels[:, :1]              # frame 0's labels, hair grown by roots.hair_reach
+    label = np.full(len(locs), 255, np.uint8)      # frame 0's label at each candidate ...
+    reached = np.full(len(locs), 255, np.uint8)    # ... and with hair grown by roots.hair_reach
+    grown = labels[:, :1]
     if volume is not None and cfg.hair_reach > 0:
-        test = hair_reach(test, reach_pixels(volume, cfg.hair_reach))
+        grown = hair_reach(grown, reach_pixels(volume, cfg.hair_reach))
     for j in np.unique(cam_of[cam_of >= 0]):
         sel = cam_of == j
         c = capture.cameras[j]
         px = np.rint(c.project(locs[sel])).astype(np.int64)
         px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
         px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
-        label[sel] = test[j, 0][px[:, 1], px[:, 0]]
-    hair = label == HAIR
+        label[sel] = labels[j, 0][px[:, 1], px[:, 0]]
+        reached[sel] = grown[j, 0][px[:, 1], px[:, 0]]
+    hair = reached == HAIR
     face = capture.face
-    if whole_head and face is None:
+    if whole_head and face is None:             # the face: where skin is, no reach
         face = infer_face(locs, centre, up, label == SKIN)
     keep = scalp_region(locs, centre, up, face, cfg, whole_head)
     keep &= hair | ((cam_of < 0) & cfg.unfaced)

@@ -4,6 +4,7 @@ visibility vs ray casts, roots vs ground truth, bad input."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 import numpy as np
 import pytest
@@ -237,7 +238,7 @@ def test_roots_below_the_cap_need_a_hull_as_thin_as_the_crowns():
         assert want[below].sum() > 50
 
 
-def test_sparse_hair_keeps_its_roots_within_the_hair_reach(small_volume):
+def test_sparse_hair_keeps_its_roots_within_the_hair_reach(small_volume, monkeypatch):
     """roots.hair_reach: a candidate whose pixel is skin but lies within the reach of a hair
     pixel is labelled hair, as growth's hair-label test reads it. Sparse hair shows skin
     between its strands (a one-pixel strand at VGA); here every other pixel of frame 0's hair
@@ -263,6 +264,16 @@ def test_sparse_hair_keeps_its_roots_within_the_hair_reach(small_volume):
     assert len(full) <= len(reached) < 1.1 * len(full)
     # below the reach's whole pixel nothing changes
     assert np.array_equal(roots(cap, vol, sparse, cfg(2e-3)).positions, thin.positions)
+    # a whole head without a face direction infers it from where skin is, reach or not
+    module = importlib.import_module("hairocl.roots")     # hairocl.roots is also the function
+    seen, infer = [], module.infer_face
+    monkeypatch.setattr(module, "infer_face",
+                        lambda locs, c, up, skin: seen.append(skin.copy()) or infer(locs, c, up, skin))
+    faceless = dataclasses.replace(cap, face=None)
+    assert faceless.scalp_kind == "head"
+    roots(faceless, vol, sparse, cfg(0))
+    roots(faceless, vol, sparse, cfg(3e-3))
+    assert len(seen) == 2 and seen[0].sum() > 100 and np.array_equal(seen[0], seen[1])
 
 
 def test_observed_root_directions(small_volume, small_capture_dir):
