@@ -20,9 +20,12 @@ from .config import Config, ConfigError
 FIELD_BYTES_PER_VOXEL = 4 + 12 + 12 + 12 + 1
 # bytes per voxel and frame: occupancy, ld (float16) and the surface's nearest indices
 FRAME_BYTES_PER_VOXEL = 1 + 2 + 12
-# bytes per hair point and frame while growing and finishing: the segment chunks, their
-# stacked copy, and the float64 copy the noise measure reads
-GROWTH_BYTES_PER_POINT = 3 * (4 + 4 + 8)
+# bytes per hair point and frame while growing and finishing, at most three float32 xyz
+# copies at once: the segment chunks and their stacked copy while growing; then the grown
+# positions, the kept hairs' slice and the result's copy (NaN past each count). The noise
+# measure reads float64 a slice of hairs at a time (hairocl.strands.NOISE_CHUNK); it read
+# a float64 copy of every point and its second differences before, 60 bytes in all
+GROWTH_BYTES_PER_POINT = 3 * (4 + 4 + 4)
 
 
 def physical_memory() -> int:

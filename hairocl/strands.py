@@ -162,7 +162,7 @@ def load_all_strands(out: str | Path) -> Strands:
     ls = float(run.get("growth", {}).get("segment_length", GrowthConfig().segment_length))
     if stop is not None:
         count, _, _ = end_counts(count, stop, run_noise(run.get("noise", {})), ls)
-    noise = noise_measure(positions.astype(np.float64), count, ls).astype(np.float32)
+    noise = noise_measure(positions, count, ls).astype(np.float32)
     ok = count >= 2
     s = Strands(past_count_nan(positions, count), count.astype(np.int32), noise,
                 np.arange(len(count), dtype=np.int32), dict(kept.report), kept.frame_numbers,
@@ -172,15 +172,25 @@ def load_all_strands(out: str | Path) -> Strands:
     return s
 
 
-def noise_measure(positions: np.ndarray, point_count: np.ndarray, ls: float) -> np.ndarray:
-    """E_N per hair (Eq. 10): sum over points of |P_k - 2 P_k+1 + P_k+2| / (Ls (l + 1))."""
-    F = positions.shape[1]
+NOISE_CHUNK = 256   # hairs per float64 slice of the noise measure: its copies stay small
+
+
+def noise_measure(positions: np.ndarray, point_count: np.ndarray, ls: float,
+                  chunk: int = NOISE_CHUNK) -> np.ndarray:
+    """E_N per hair (Eq. 10): sum over points of |P_k - 2 P_k+1 + P_k+2| / (Ls (l + 1)).
+    In float64, a slice of ``chunk`` hairs at a time: a float64 copy of a whole result
+    and its second differences would need 4x the positions' float32 memory."""
+    H, F = positions.shape[:2]
     if F < 3:
-        return np.zeros(len(positions))
-    acc = positions[:, :-2] - 2 * positions[:, 1:-1] + positions[:, 2:]   # [H, F-2, P, 3]
-    mag = np.nan_to_num(np.linalg.norm(acc, axis=-1), nan=0.0).sum(axis=1)   # [H, P]
+        return np.zeros(H)
     l = np.arange(positions.shape[2])
-    return (mag / (ls * (l + 1))).sum(axis=1)
+    out = np.empty(H)
+    for lo in range(0, H, max(1, int(chunk))):
+        p = np.asarray(positions[lo:lo + chunk], np.float64)
+        acc = p[:, :-2] - 2 * p[:, 1:-1] + p[:, 2:]                         # [h, F-2, P, 3]
+        mag = np.nan_to_num(np.linalg.norm(acc, axis=-1), nan=0.0).sum(axis=1)   # [h, P]
+        out[lo:lo + chunk] = (mag / (ls * (l + 1))).sum(axis=1)
+    return out
 
 
 def noise_threshold(noise: np.ndarray, cfg: NoiseConfig, lengths: np.ndarray | None = None
@@ -523,7 +533,7 @@ def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = Non
     """Noise measure and removal (Eq. 10); hairs of a single point are dropped too (counts
     as trim_tips leaves them, where tips are trimmed: the points past them become NaN)."""
     cfg = config or Config()
-    noise = noise_measure(positions.astype(np.float64), count, cfg.growth.segment_length)
+    noise = noise_measure(positions, count, cfg.growth.segment_length)
     thr = noise_threshold(noise, cfg.noise, (count - 1) * cfg.growth.segment_length)
     keep = (noise <= thr) & (count >= 2)
     idx = np.nonzero(keep)[0]

@@ -117,6 +117,14 @@ def test_noise_measure_matches_eq10():
                 if np.all(np.isfinite(v)):
                     e += np.linalg.norm(v) / (Ls * (l + 1))
         assert got[h] == pytest.approx(e)
+    # float32 results are measured in float64 a slice of hairs at a time: bit for bit the
+    # measure of the whole array in one piece
+    p32 = rng.normal(size=(300, 4, 9, 3)).astype(np.float32)
+    p32[::5, :, 6:] = np.nan
+    whole = noise_measure(p32, None, Ls, chunk=len(p32))
+    assert whole.dtype == np.float64 and np.isfinite(whole).all()
+    assert np.array_equal(noise_measure(p32, None, Ls, chunk=7), whole)
+    assert np.array_equal(noise_measure(p32.astype(np.float64), None, Ls), whole)
     noise = np.array([1.0, 2, 3, 4, 100])
     assert noise_threshold(noise, NoiseConfig()) == pytest.approx(3 + 3 * 1)
     assert noise_threshold(noise, NoiseConfig(threshold=7.0)) == 7.0
