@@ -525,7 +525,7 @@ def past_count_nan(positions: np.ndarray, count: np.ndarray) -> np.ndarray:
     contract has unused points (tips trim_tips took off are unused points)."""
     out = positions.astype(np.float32)                         # one copy, NaN set in place
     past = np.arange(out.shape[2])[None, :] >= np.asarray(count)[:, None]
-    out[np.broadcast_to(past[:, None, :], out.shape[:3])] = np.nan
+    np.copyto(out, np.float32(np.nan), where=past[:, None, :, None])   # no index arrays
     return out
 
 

@@ -125,6 +125,14 @@ def test_noise_measure_matches_eq10():
     assert whole.dtype == np.float64 and np.isfinite(whole).all()
     assert np.array_equal(noise_measure(p32, None, Ls, chunk=7), whole)
     assert np.array_equal(noise_measure(p32.astype(np.float64), None, Ls), whole)
+    # the result's copy: float32, NaN past each hair's count in every frame, the rest as given
+    from hairocl.strands import past_count_nan
+    c = rng.integers(0, 10, len(p32))
+    out = past_count_nan(p32.astype(np.float64), c)
+    for h in (0, 1, 5, 77):
+        assert np.isnan(out[h, :, c[h]:]).all()
+        assert np.array_equal(out[h, :, :c[h]], p32[h, :, :c[h]], equal_nan=True)
+    assert out.dtype == np.float32 and np.isnan(out).sum() >= 3 * 4 * (9 - c).clip(0).sum()
     noise = np.array([1.0, 2, 3, 4, 100])
     assert noise_threshold(noise, NoiseConfig()) == pytest.approx(3 + 3 * 1)
     assert noise_threshold(noise, NoiseConfig(threshold=7.0)) == 7.0
