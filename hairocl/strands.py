@@ -184,8 +184,8 @@ def noise_measure(positions: np.ndarray, point_count: np.ndarray, ls: float,
     if F < 3:
         return np.zeros(H)
     l = np.arange(positions.shape[2])
-    out = np.empty(H)
-    for lo in range(0, H, max(1, int(chunk))):
+    out, chunk = np.empty(H), max(1, int(chunk))
+    for lo in range(0, H, chunk):
         p = np.asarray(positions[lo:lo + chunk], np.float64)
         acc = p[:, :-2] - 2 * p[:, 1:-1] + p[:, 2:]                         # [h, F-2, P, 3]
         mag = np.nan_to_num(np.linalg.norm(acc, axis=-1), nan=0.0).sum(axis=1)   # [h, P]
