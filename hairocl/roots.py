@@ -266,8 +266,8 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         ok = (z > 0) & c.in_image(uv) & (facing > 0) & (facing > best)
         best = np.where(ok, facing, best)
         cam_of = np.where(ok, j, cam_of)
-    label = np.full(len(locs), 255, np.uint8)      # frame 0's label at each candidate ...
-    reached = np.full(len(locs), 255, np.uint8)    # ... and with hair grown by roots.hair_reach
+    label = np.full(len(locs), 255, np.uint8)      # frame 0's label at each candidate
+    hair = np.zeros(len(locs), bool)               # hair there, within roots.hair_reach
     grown = labels[:, :1]
     if volume is not None and cfg.hair_reach > 0:
         grown = hair_reach(grown, reach_pixels(volume, cfg.hair_reach))
@@ -278,8 +278,7 @@ def roots(capture: Capture, volume=None, labels: np.ndarray | None = None,
         px[:, 0] = np.clip(px[:, 0], 0, c.width - 1)
         px[:, 1] = np.clip(px[:, 1], 0, c.height - 1)
         label[sel] = labels[j, 0][px[:, 1], px[:, 0]]
-        reached[sel] = grown[j, 0][px[:, 1], px[:, 0]]
-    hair = reached == HAIR
+        hair[sel] = grown[j, 0][px[:, 1], px[:, 0]] == HAIR
     face = capture.face
     if whole_head and face is None:             # the face: where skin is, no reach
         face = infer_face(locs, centre, up, label == SKIN)
