@@ -1,4 +1,4 @@
-"""Accuracy over many captures: ``python -m bench accuracy [--set dev|quick] [--jsonl F]``.
+"""Accuracy over many captures: ``python -m bench accuracy [--set dev|quick|ring] [--jsonl F]``.
 
 Renders the third-party grooms of ``../shared/devset/`` and built-in grooms, each in
 several looks (``hairocl.synth.looks``), reconstructs each at defaults twice (masks
@@ -70,6 +70,12 @@ SETS = {
                        "ponytail", "sparse", "dense"),
             "looks": ("studio", "black", "blond", "brown-tan"),
             "cameras": 12, "width": 640, "height": 480, "frames": 4, "follow_scale": 1.0},
+    # the quick set's captures filmed from all around (hairocl.synth.rig.ring_rig), not
+    # from one side: the defaults were decided on one-sided rigs (docs/DECISIONS.md,
+    # "Cameras all around")
+    "ring": {"grooms": ("ruby", "fibermesh", "wavy"), "looks": ("studio", "brown-tan"),
+             "cameras": 12, "width": 640, "height": 480, "frames": 2, "follow_scale": 0.5,
+             "rig": "ring"},
 }
 
 
@@ -78,14 +84,16 @@ def make(groom: Groom, look: str, s: dict, work: Path, seed: int = 1) -> Path:
     into a ``.partial`` folder and moved into place when whole, so that a render cut off
     (a dev-set capture takes most of an hour on two cores) is made again, not reused."""
     import hairocl
-    final = work / f"{groom.name}-{look}-{s['cameras']}c{s['width']}-f{s['frames']}"
+    rig = s.get("rig", "paper")
+    final = work / (f"{groom.name}-{look}-{s['cameras']}c{s['width']}-f{s['frames']}"
+                    + ("" if rig == "paper" else f"-{rig}"))
     if (final / "capture.toml").is_file():
         return final
     path = final.with_name(final.name + ".partial")
     shutil.rmtree(path, ignore_errors=True)
     t0 = time.perf_counter()
     common = dict(cameras=s["cameras"], width=s["width"], height=s["height"], frames=s["frames"],
-                  look=look, seed=seed, withhold_masks=True, progress=False)
+                  look=look, seed=seed, withhold_masks=True, progress=False, rig=rig)
     if groom.style:
         hairocl.synth.make_capture(path, "small", style=groom.style,
                                    hairs=int(groom.hairs * s["follow_scale"]), **common)
@@ -252,6 +260,7 @@ def main(argv=None) -> int:
                                      + ", ".join(GROOMS) + ", at the set's rig")
     ap.add_argument("--looks", help="comma-separated looks (default: the set's)")
     ap.add_argument("--masks", choices=("both", "keyed", "given"), default="both")
+    ap.add_argument("--cameras", type=int, help="the rig's camera count (default: the set's)")
     ap.add_argument("--set-param", dest="overrides", action="append", default=[],
                     help="section.key=value for every run (an ablation row), repeatable")
     ap.add_argument("--reuse", action="store_true",
@@ -259,7 +268,7 @@ def main(argv=None) -> int:
                          "parameters then skips the maps and the volume")
     ap.add_argument("--device")
     a = ap.parse_args(argv)
-    s = SETS[a.set_name]
+    s = SETS[a.set_name] if a.cameras is None else {**SETS[a.set_name], "cameras": a.cameras}
     if not DEVSET.is_dir():
         print(f"no dev set at {DEVSET} (set HAIROCL_DEVSET)", file=sys.stderr)
         return 2

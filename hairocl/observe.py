@@ -82,6 +82,8 @@ class Observer:
                    "DEGENERACY": float(cfg.degeneracy), "LEVELS": self.levels}
         if cfg.tangent_prior > 0:
             defines["TANGENT_PRIOR"] = float(cfg.tangent_prior)
+            if cfg.tangent_views > 0:
+                defines["TANGENT_VIEWS"] = int(cfg.tangent_views)
         if cfg.coherence_power != 1.0:
             defines["COHERENCE_POWER"] = float(cfg.coherence_power)
         if cfg.trust_decay > 0:

@@ -14,6 +14,8 @@
  * degeneracy test) is of M / tr M + mu n n^T, n the unit gradient of ld at P (the hull's
  * normal there; skipped where |grad ld| < 1/4, on the hull's medial axis): cameras on one
  * side hold the line's depth loosely, and the prior keeps it along the hull's surface.
+ * With TANGENT_VIEWS V (growth.tangent_views > 0), mu is TANGENT_PRIOR * max(1, V / n), n
+ * the cameras used: the fewer views say the line, the more the prior does.
  * With COHERENCE_POWER p (growth.coherence_power; 1, ALGORITHM.md's, when undefined), the
  * weight is the mean confidence times the coherence to the power p: views whose disc
  * reads many directions count for less.
@@ -170,7 +172,11 @@ __kernel void grow_observe(__global const float4 *points,   /* [N] tips (xyz) */
             const float gl = length(gr);
             if (gl > 0.5f * h) {   /* |grad ld| = gl / 2h > 1/4: off the medial axis */
                 const float3 nn = gr / gl;
+#ifdef TANGENT_VIEWS   /* mu is TANGENT_PRIOR from TANGENT_VIEWS cameras up, more with fewer */
+                const float mu = (float)TANGENT_PRIOR * fmax(1.0f, (float)TANGENT_VIEWS / (float)used);
+#else
                 const float mu = (float)TANGENT_PRIOR;
+#endif
                 a00 += mu * nn.x * nn.x; a01 += mu * nn.x * nn.y; a02 += mu * nn.x * nn.z;
                 a11 += mu * nn.y * nn.y; a12 += mu * nn.y * nn.z; a22 += mu * nn.z * nn.z;
             }

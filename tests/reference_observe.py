@@ -59,9 +59,10 @@ def hull_normal(volume, P, frame):
 
 
 def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangent_prior=0.0,
-                      coherence_power=1.0, trust=None):
+                      coherence_power=1.0, trust=None, tangent_views=0):
     """o (or None), cameras used, and the eigenvalue gap; pyramids[frame][camera] = levels.
-    tangent_prior mu adds mu n n^T (n: hull_normal, where |grad ld| > 1/4) to M / tr M.
+    tangent_prior mu adds mu n n^T (n: hull_normal, where |grad ld| > 1/4) to M / tr M;
+    with tangent_views V > 0, mu max(1, V / (cameras used)) instead.
     trust = (depth, decay): deeper than depth inside the hull, o becomes w o + (1 - w) prev
     (prev normalised), normalised, w = exp(-(ld - depth) / decay)."""
     M = np.zeros((3, 3))
@@ -76,7 +77,8 @@ def observe_reference(volume, pyramids, cams, P, frame, prev, degeneracy, tangen
     if tangent_prior > 0:
         n, grad = hull_normal(volume, P, frame)
         if grad > 0.25:
-            A = A + tangent_prior * np.outer(n, n)
+            mu = tangent_prior * (max(1.0, tangent_views / used) if tangent_views > 0 else 1.0)
+            A = A + mu * np.outer(n, n)
     lam, vec = np.linalg.eigh(A)
     gap = lam[1] - lam[0]
     if gap < degeneracy:

@@ -182,3 +182,22 @@ def test_accuracy_capture_cut_off_is_made_again_not_reused(tmp_path, monkeypatch
     assert calls == ["wavy-studio-6c640-f2.partial"] * 2
     assert accuracy.make(accuracy.GROOMS["wavy"], "studio", s, tmp_path) == path   # reused
     assert len(calls) == 2
+
+
+def test_accuracy_ring_set_films_from_all_around_under_its_own_name(tmp_path, monkeypatch):
+    """The ring set renders on the ring rig, under a name of its own: a one-sided quick-set
+    capture in the same work folder is not taken for it, nor it for one."""
+    from bench import accuracy
+    rigs = {}
+
+    def render(path, preset, **kw):
+        rigs[Path(path).name] = kw["rig"]
+        Path(path).mkdir(parents=True)
+        (Path(path) / "capture.toml").write_text("frames = 2\n")
+
+    monkeypatch.setattr(hairocl.synth, "make_capture", render)
+    quick = accuracy.make(accuracy.GROOMS["wavy"], "studio", accuracy.SETS["quick"], tmp_path)
+    ring = accuracy.make(accuracy.GROOMS["wavy"], "studio", accuracy.SETS["ring"], tmp_path)
+    assert quick.name == "wavy-studio-6c640-f2" and ring.name == "wavy-studio-12c640-f2-ring"
+    assert rigs == {"wavy-studio-6c640-f2.partial": "paper",
+                    "wavy-studio-12c640-f2-ring.partial": "ring"}

@@ -99,7 +99,8 @@ def test_observed_orientation_matches_reference(runtime):
 
 
 def _variant_against_reference(runtime, cfg, seed: int, n_cams: int, frames: int, mu: float,
-                               p: float, moved_grad: float) -> tuple[int, int]:
+                               p: float, moved_grad: float, views: int = 0,
+                               by_used: dict | None = None) -> tuple[int, int]:
     """The device's o under cfg against the reference's with (tangent prior mu, coherence
     power p), on random tips of one seed's problem; returns how many were checked and how
     many the variant moved more than 1 deg from the plain reference (mu = 0, p = 1), counted
@@ -112,10 +113,12 @@ def _variant_against_reference(runtime, cfg, seed: int, n_cams: int, frames: int
         if abs(grad - 0.25) < 0.05:     # the prior's on/off edge: either way is right
             continue
         ref, ref_used, gap = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
-                                               cfg.degeneracy, mu, p)
+                                               cfg.degeneracy, mu, p, tangent_views=views)
         if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
             continue
         _assert_agrees(o[i], used[i], ref, ref_used, (seed, i, gap))
+        if by_used is not None:
+            by_used.setdefault(int(used[i]), []).append(i)
         plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
                                         cfg.degeneracy)
         if plain is not None and grad > moved_grad:
@@ -132,6 +135,36 @@ def test_tangent_prior_matches_reference(runtime):
         checked, moved = _variant_against_reference(
             runtime, GrowthConfig(tangent_prior=mu), seed, n_cams, frames, mu, 1.0, 0.3)
         assert checked > 80 and moved > 20, (seed, checked, moved)
+
+
+def test_tangent_prior_by_views_matches_reference(runtime):
+    """growth.tangent_views: mu * max(1, V / cameras used) on the device as in the
+    reference; at V cameras or more it is the plain prior's o, with fewer the prior holds o
+    to the hull's tangent plane harder than mu does."""
+    mu, views = 0.1, 4
+    for seed, n_cams, frames in [(13, 6, 2), (14, 5, 1)]:
+        rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
+        cfg = GrowthConfig(tangent_prior=mu, tangent_views=views)
+        by_used: dict = {}
+        checked, _ = _variant_against_reference(runtime, cfg, seed, n_cams, frames, mu, 1.0,
+                                                0.3, views, by_used)
+        assert checked > 80, (seed, checked)
+        P, fr, prev, o, used, pyr = _observe_random(np.random.default_rng(seed + 100), vol,
+                                                    theta, conf, cfg, runtime, 300)
+        plain = Observer(vol, theta, conf, GrowthConfig(tangent_prior=mu), runtime)(P, fr, prev)[0]
+        at_v = (used >= views) & (np.linalg.norm(o, axis=1) > 0)
+        assert at_v.sum() > 10, seed
+        np.testing.assert_allclose(o[at_v], plain[at_v], atol=1e-5)
+        fewer = np.flatnonzero((used == 2) | (used == 3))
+        assert len(fewer) > 10, seed
+        off_plane = []
+        for i in fewer:
+            n, grad = hull_normal(vol, P[i], fr[i])
+            if grad > 0.3 and np.linalg.norm(plain[i]) > 0 and np.linalg.norm(o[i]) > 0:
+                off_plane.append((abs(o[i] @ n), abs(plain[i] @ n)))
+        off = np.array(off_plane)
+        assert len(off) > 10 and np.mean(off[:, 0] <= off[:, 1] + 1e-6) > 0.9, (seed, off)
+        assert np.mean(off[:, 0]) < np.mean(off[:, 1]), seed
 
 
 def test_coherence_power_matches_reference(runtime):
