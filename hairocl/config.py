@@ -305,10 +305,10 @@ class GrowthConfig:
                               "and presets (docs/DECISIONS.md, 'A prior on Eq. 2')", lo=0.0, hi=10.0)
     tangent_views: int = _p(0, "count", "0 (default): the tangent prior's mu is the same at every "
                             "tip; V > 0: mu is tangent_prior where V or more cameras see the "
-                            "tip and tangent_prior * V / n where n < V do, so that it holds a "
-                            "line's depth harder "
-                            "where fewer views say it (a ring of 6 cameras sees most hair from "
-                            "two: docs/DECISIONS.md, 'Cameras all around'); not in the paper",
+                            "tip and tangent_prior * V / n where n < V do, so that the prior "
+                            "holds a line's depth harder where fewer views say it (a ring of 6 "
+                            "cameras sees most hair from two: docs/DECISIONS.md, 'Cameras all "
+                            "around'; measured, not yet a default); not in the paper",
                             lo=0, hi=64)
     stop: str = _p("paper", "-", "'paper' (default: any frame out, the paper's rule) or 'band' "
                    "(ALGORITHM.md's: a share of frames or a depth out); with the unobserved "

@@ -32,6 +32,7 @@ def test_paper_defaults():
     # Eq. 2 with a prior that hair runs along the hull (docs/DECISIONS.md "A prior on Eq. 2"):
     # 0 is the paper's observer
     assert c.growth.tangent_prior == pytest.approx(0.1)
+    assert c.growth.tangent_views == 0       # off: measured, not yet a default (DECISIONS)
     # a whole head's scalp region (docs/DECISIONS.md "Roots behind and beside the face"):
     # 100° from up beside the face, 120° behind it; no roots within 20° of the face
     r = c.roots

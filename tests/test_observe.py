@@ -99,10 +99,9 @@ def test_observed_orientation_matches_reference(runtime):
 
 
 def _variant_against_reference(runtime, cfg, seed: int, n_cams: int, frames: int, mu: float,
-                               p: float, moved_grad: float, views: int = 0,
-                               by_used: dict | None = None) -> tuple[int, int]:
+                               p: float, moved_grad: float, views: int = 0) -> tuple[int, int]:
     """The device's o under cfg against the reference's with (tangent prior mu, coherence
-    power p), on random tips of one seed's problem; returns how many were checked and how
+    power p, tangent views), on random tips of one seed's problem; returns how many were checked and how
     many the variant moved more than 1 deg from the plain reference (mu = 0, p = 1), counted
     where |grad ld| exceeds moved_grad."""
     checked = moved = 0
@@ -117,8 +116,6 @@ def _variant_against_reference(runtime, cfg, seed: int, n_cams: int, frames: int
         if ref is None or abs(gap - cfg.degeneracy) < GAP_MARGIN:
             continue
         _assert_agrees(o[i], used[i], ref, ref_used, (seed, i, gap))
-        if by_used is not None:
-            by_used.setdefault(int(used[i]), []).append(i)
         plain, _, _ = observe_reference(vol, pyr, cams, P[i], fr[i], prev[i],
                                         cfg.degeneracy)
         if plain is not None and grad > moved_grad:
@@ -145,9 +142,8 @@ def test_tangent_prior_by_views_matches_reference(runtime):
     for seed, n_cams, frames in [(13, 6, 2), (14, 5, 1)]:
         rng, cams, vol, theta, conf = _problem(seed, n_cams, frames)
         cfg = GrowthConfig(tangent_prior=mu, tangent_views=views)
-        by_used: dict = {}
         checked, _ = _variant_against_reference(runtime, cfg, seed, n_cams, frames, mu, 1.0,
-                                                0.3, views, by_used)
+                                                0.3, views)
         assert checked > 80, (seed, checked)
         P, fr, prev, o, used, pyr = _observe_random(np.random.default_rng(seed + 100), vol,
                                                     theta, conf, cfg, runtime, 300)
