@@ -175,11 +175,13 @@ def load_all_strands(out: str | Path) -> Strands:
 NOISE_CHUNK = 256   # hairs per float64 slice of the noise measure: its copies stay small
 
 
-def noise_measure(positions: np.ndarray, point_count: np.ndarray, ls: float,
+def noise_measure(positions: np.ndarray, point_count: np.ndarray | None, ls: float,
                   chunk: int = NOISE_CHUNK) -> np.ndarray:
     """E_N per hair (Eq. 10): sum over points of |P_k - 2 P_k+1 + P_k+2| / (Ls (l + 1)).
-    In float64, a slice of ``chunk`` hairs at a time: a float64 copy of a whole result
-    and its second differences would need 4x the positions' float32 memory."""
+    Points at or past a hair's ``point_count`` are left out whatever they hold (None: the
+    NaN padding alone ends a hair). In float64, a slice of ``chunk`` hairs at a time: a
+    float64 copy of a whole result and its second differences would need 4x the
+    positions' float32 memory."""
     H, F = positions.shape[:2]
     if F < 3:
         return np.zeros(H)
@@ -189,6 +191,8 @@ def noise_measure(positions: np.ndarray, point_count: np.ndarray, ls: float,
         p = np.asarray(positions[lo:lo + chunk], np.float64)
         acc = p[:, :-2] - 2 * p[:, 1:-1] + p[:, 2:]                         # [h, F-2, P, 3]
         mag = np.nan_to_num(np.linalg.norm(acc, axis=-1), nan=0.0).sum(axis=1)   # [h, P]
+        if point_count is not None:
+            mag[l[None, :] >= np.asarray(point_count[lo:lo + chunk])[:, None]] = 0.0
         out[lo:lo + chunk] = (mag / (ls * (l + 1))).sum(axis=1)
     return out
 

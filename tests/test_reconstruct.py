@@ -125,6 +125,12 @@ def test_noise_measure_matches_eq10():
     assert whole.dtype == np.float64 and np.isfinite(whole).all()
     assert np.array_equal(noise_measure(p32, None, Ls, chunk=7), whole)
     assert np.array_equal(noise_measure(p32.astype(np.float64), None, Ls), whole)
+    # a hair ends at its point count, whatever the array holds past it (not NaN here)
+    junk = pos.copy()
+    junk[2, :, 4:] = rng.normal(size=(6, 3, 3))
+    counted = noise_measure(junk, np.array([7, 7, 4, 7, 7]), Ls)
+    assert np.array_equal(counted, got)
+    assert noise_measure(junk, None, Ls)[2] > got[2]
     # the result's copy: float32, NaN past each hair's count in every frame, the rest as given
     from hairocl.strands import past_count_nan
     c = rng.integers(0, 10, len(p32))
