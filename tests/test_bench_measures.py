@@ -201,3 +201,24 @@ def test_accuracy_ring_set_films_from_all_around_under_its_own_name(tmp_path, mo
     assert quick.name == "wavy-studio-6c640-f2" and ring.name == "wavy-studio-12c640-f2-ring"
     assert rigs == {"wavy-studio-6c640-f2.partial": "paper",
                     "wavy-studio-12c640-f2-ring.partial": "ring"}
+
+
+def test_stop_tips_say_which_rule_ended_hairs_on_true_hair_with_much_of_it_left():
+    """bench.stop_tips on a true hair 100 mm long along x: a hair the hair-label test ended
+    at 30 mm on it (70 mm left: early), one that left the volume at 98 mm (2 mm left), and
+    one the unobserved stop ended 10 mm off the hair; the true hair resampled every 1 mm."""
+    from bench.stop_tips import true_points, stop_tips
+    from hairocl.strands import STOP_REASONS
+    line = np.stack([np.linspace(0, 0.1, 11), np.zeros(11), np.zeros(11)], 1)
+    pts, left = true_points(line[None], np.array([11]))
+    assert len(pts) == 101 and np.allclose(left[[0, 30, 100]], [0.1, 0.07, 0.0])
+    assert np.allclose(np.diff(pts[:, 0]), 1e-3)
+    tips = np.array([[0.030, 0.001, 0], [0.098, 0, 0.002], [0.050, 0.010, 0]])
+    code = {n: i for i, n in enumerate(STOP_REASONS)}
+    stop = np.array([code["hair_label"], code["left_volume"], code["unobserved"]])
+    got = stop_tips(tips, np.array([0.03, 0.1, 0.05]), stop, pts, left)
+    lab, out, unseen = got["hair_label"], got["left_volume"], got["unobserved"]
+    assert (lab["near_share"], lab["early_share"], lab["left_mm"]) == (1.0, 1.0, 70.0)
+    assert (out["near_share"], out["early_share"], out["left_mm"]) == (1.0, 0.0, 2.0)
+    assert unseen["near_share"] == 0.0 and "left_mm" not in unseen
+    assert got["max_length"] == {"hairs": 0} and lab["length_mm"] == 30.0
