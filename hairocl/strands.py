@@ -256,7 +256,8 @@ def _stop(ld_new: np.ndarray, cfg: GrowthConfig, off_hair: np.ndarray | None = N
 STOP_REASONS = ("max_length", "left_volume", "hair_label", "unobserved", "never_observed")
 """Why a hair stopped growing (report.json's stop_reasons; grow's stop codes index this):
 it reached growth.max_length; its tip left the hair volume (the stop rule on ld); its tip
-left what the cameras label hair (growth.hair_stop); no two cameras saw it over the last
+left what the cameras label hair (growth.hair_stop) for growth.hair_stop_window, and was
+cut back to where it left; no two cameras saw it over the last
 growth.unobserved_length, or growth.unobserved_deep_length deep in the hull
 (growth.unobserved_stop; cut back by growth.unobserved_cut); or that happened before any camera pair
 ever saw it: nothing of it was measured, only extrapolated from its root, and it is
@@ -358,6 +359,8 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         first = int(resume["segment"]) + 1
         stop_code = resume["stop"].copy() if "stop" in resume else np.zeros(R, np.int8)
         seen = resume["seen"].copy() if "seen" in resume else np.ones(R, bool)
+        off_since = resume["off_since"].copy() if "off_since" in resume \
+            else np.full(R, -1, np.int64)
     else:
         tips = np.repeat(roots.positions[:, None, :], F, axis=1)
         prev = np.repeat(roots.directions[:, None, :], F, axis=1)
@@ -367,8 +370,10 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         first = 1
         stop_code = np.zeros(R, np.int8)
         seen = np.zeros(R, bool)                   # has any camera pair seen the hair yet
+        off_since = np.full(R, -1, np.int64)       # first segment of a run of failed votes
     if labels is not None and cfg.hair_stop > 0:
         labels = hair_reach(labels, reach_pixels(volume, cfg.hair_stop_reach))
+    off_window = int(round(cfg.hair_stop_window / ls))
     window = max(1, int(round(cfg.unobserved_length / ls)))
     deep_window = max(1, int(round(cfg.unobserved_deep_length / ls))) \
         if cfg.unobserved_deep_length > 0 else window
@@ -403,7 +408,10 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
         if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:
             off = not_hair(volume, labels, new, cfg.hair_stop)
         left = _stop(ld_new, cfg)
-        stop = left | _stop(ld_new, cfg, off) if off is not None else left
+        stop = left
+        if off is not None:
+            stop = left | label_vote(_stop(ld_new, cfg, off) & ~left, off_since, active, l,
+                                     off_window, count)
         observed = has_o.mean(axis=1)             # share of frames with an orientation
         missing[active, l % ring] = 1.0 - observed
         seen[active] |= has_o.any(axis=1)
@@ -437,12 +445,28 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
             checkpoint({"segment": np.int64(l), "tips": tips, "prev": prev, "count": count,
                         "active": active, "positions": np.stack(chunks, axis=2),
                         "missing": missing, "stop": stop_code, "seen": seen,
-                        "observed_at": observed_at})
+                        "observed_at": observed_at, "off_since": off_since})
             last_save = time.monotonic()
     if bar:
         bar.close()
     positions = np.stack(chunks, axis=2)             # [R, F, P, 3]
     return positions, count, stop_code
+
+
+def label_vote(failed: np.ndarray, off_since: np.ndarray, active: np.ndarray, l: int,
+               window: int, count: np.ndarray) -> np.ndarray:
+    """bool [n]: the hair-label stop at segment l, for the active hairs whose tips failed
+    the vote (failed). A hair stops once its tips have failed at every test for ``window``
+    segments (growth.hair_stop_window); it is then cut back to where that run began.
+    off_since [R] (-1: the last test passed) and count [R] are updated in place."""
+    run = off_since[active]
+    run = np.where(failed, np.where(run < 0, l, run), -1)
+    off_since[active] = run
+    stop = failed & (l - run >= window)
+    if window > 0:
+        cut = active[stop]
+        count[cut] = np.minimum(count[cut], off_since[cut])
+    return stop
 
 
 def _unobserved(missing: np.ndarray, l: int, ld: np.ndarray, window: int, deep_window: int,

@@ -254,6 +254,51 @@ def test_unobserved_stop_looks_further_inside_the_layer_and_cuts_the_unseen_tail
                "growth.unobserved_cut=0.5") == ([21, 21, 71], [unobserved, unobserved, done])
 
 
+def test_hair_label_window_lets_a_tip_find_hair_again_and_cuts_back_a_hair_that_does_not(
+        monkeypatch):
+    """growth.hair_stop_window, with the segment step and the vote scripted: hair 0's tips
+    fail the vote from segment 20 on, hair 1's only at segments 20-23, hair 2's never. At 0
+    the first failed test (segment 20) ends hairs 0 and 1; at 4 mm (5 segments) hair 1 finds
+    hair again and grows on, and hair 0 ends at the test 5 segments into its failing run,
+    cut back to where the run began; at 1.6 mm the window is too short for hair 1."""
+    import hairocl.strands as S
+    from hairocl.roots import Roots
+    F, ls = 2, 0.8e-3
+
+    def scripted(obs, step, P, pd, l, ls_, trust=None, lift=None):
+        d = np.zeros((len(P), F, 3), np.float32)
+        d[..., 0] = 1.0
+        return d, np.full((len(P), F), 20e-3, np.float32), np.ones((len(P), F), bool)
+
+    def vote(volume, labels, points, share):
+        hair = np.rint(points[:, 0, 1] * 1e3).astype(int)
+        l = np.rint(points[:, 0, 0] / ls).astype(int)
+        failed = ((hair == 0) & (l >= 20)) | ((hair == 1) & (l >= 20) & (l <= 23))
+        return np.repeat(failed[:, None], F, 1)
+
+    monkeypatch.setattr(S, "_segment", scripted)
+    monkeypatch.setattr(S, "not_hair", vote)
+    monkeypatch.setattr(S, "reach_pixels", lambda volume, reach: np.zeros(1, np.int64))
+    pos = np.array([[0.0, i * 1e-3, 0.0] for i in range(3)])
+    z = np.tile([0.0, 0.0, 1.0], (3, 1))
+    roots = Roots(pos, np.tile([1.0, 0.0, 0.0], (3, 1)), z, z, np.zeros(3, np.int32),
+                  np.ones(3, bool))
+    theta = np.zeros((F, 1, 1, 1), np.float32)
+    labels = np.zeros((1, F, 1, 1), np.uint8)
+    base = ["growth.batch_size=64", "growth.max_length=0.0565", "growth.unobserved_stop=1.01"]
+
+    def run(*sets):
+        cfg = hairocl.Config().with_overrides(base + list(sets))
+        _, count, stop = S.grow(_DepthOnlyVolume(F), roots, theta, theta, cfg,
+                                progress=False, machinery=(None, None), labels=labels)
+        return count.tolist(), [STOP_REASONS[c] for c in stop]
+
+    label, done = "hair_label", "max_length"
+    assert run() == ([20, 20, 71], [label, label, done])
+    assert run("growth.hair_stop_window=0.004") == ([20, 71, 71], [label, done, done])
+    assert run("growth.hair_stop_window=0.0016") == ([20, 20, 71], [label, label, done])
+
+
 def test_unobserved_share_is_the_mean_of_each_hairs_last_k_segments():
     """unobserved_share against a direct loop over a ring of random shares."""
     from hairocl.strands import unobserved_share
