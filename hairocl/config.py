@@ -357,13 +357,18 @@ class GrowthConfig:
                                            "'Thin hair and the hair-label test')", lo=0.0, hi=0.02)
     hair_stop_every: int = _p(2, "segments", "how often the hair-label test runs (it costs a "
                                              "projection per camera on the host)", lo=1)
-    hair_stop_window: float = _p(0.0, "m", "the hair-label test stops a hair only when its "
-                                           "tip has failed the vote at every test over this "
-                                           "length, and the hair is then cut back to where the "
-                                           "failing run began: a tip that leaves a strand's "
-                                           "pixels over skin and finds hair again grows on "
-                                           "(sparse hair); 0: the first failed test stops it "
-                                           "(not in the paper; docs/DECISIONS.md)", lo=0.0)
+    hair_stop_window: float = _p(1.6e-3, "m", "the hair-label test stops a hair only when "
+                                              "its tip has failed the vote at every test over "
+                                              "this length (1.6 mm: two tests in a row), and "
+                                              "the hair is then cut back to where the failing "
+                                              "run began: a tip that leaves a strand's pixels "
+                                              "over skin and finds hair again grows on. Sparse "
+                                              "hair 0.670 -> 0.680, ruby brown-tan keyed 0.652 "
+                                              "-> 0.660, nothing measured lower by more than "
+                                              "0.001; 4 mm gained twice that but took the small "
+                                              "preset's precision under its floor (not in the "
+                                              "paper; 0: the first failed test stops it; docs/"
+                                              "DECISIONS.md, 'The hair-label window')", lo=0.0)
     max_length: float = _p(0.6, "m", "length limit of one hair", gt=0.0, hi=5.0)
     max_iterations: int = _p(20, "count", "Levenberg-Marquardt iterations per segment", lo=1, hi=1000)
     tolerance: float = _p(1e-6, "1", "relative energy decrease that ends the iterations", lo=0.0)

@@ -68,7 +68,10 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     P 0.676, R 0.847, F1 0.752, length 1.06; the unobserved stop at 0.9 (same stop):
     P 0.672, R 0.848, F1 0.750, length 1.08: the floors stay. 20,000 root directions
     (fourth stop of 2026-12-20; 10,000 measured P 0.672, R 0.856, F1 0.753 just before):
-    P 0.667, R 0.882, F1 0.759, length 1.09, jitter 0.46 mm: the floors stay."""
+    P 0.667, R 0.882, F1 0.759, length 1.09, jitter 0.46 mm: the floors stay. The
+    hair-label window of 1.6 mm (third stop of 2026-12-21): P 0.664, R 0.885, F1 0.759,
+    length 1.11, jitter 0.47 mm; at 4 mm P fell to 0.65997 and this test failed, so that
+    window was not adopted (docs/DECISIONS.md, "The hair-label window")."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
@@ -294,7 +297,7 @@ def test_hair_label_window_lets_a_tip_find_hair_again_and_cuts_back_a_hair_that_
         return count.tolist(), [STOP_REASONS[c] for c in stop]
 
     label, done = "hair_label", "max_length"
-    assert run() == ([20, 20, 71], [label, label, done])
+    assert run("growth.hair_stop_window=0") == ([20, 20, 71], [label, label, done])
     assert run("growth.hair_stop_window=0.004") == ([20, 71, 71], [label, done, done])
     assert run("growth.hair_stop_window=0.0016") == ([20, 20, 71], [label, label, done])
 
