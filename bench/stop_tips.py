@@ -87,10 +87,9 @@ def measure(capture, result: Path) -> dict:
 
 def segment_length(result: Path) -> float:
     """The run's growth.segment_length (m), from its report.json (the default without one)."""
-    from hairocl.config import GrowthConfig
+    from hairocl.strands import run_segment_length
     rp = result / "report.json"
-    run = json.loads(rp.read_text()).get("config", {}) if rp.is_file() else {}
-    return float(run.get("growth", {}).get("segment_length", GrowthConfig().segment_length))
+    return run_segment_length(json.loads(rp.read_text()).get("config", {}) if rp.is_file() else {})
 
 
 def main(argv=None) -> int:

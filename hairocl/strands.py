@@ -146,6 +146,12 @@ def load_strands(out: str | Path) -> Strands:
     return s
 
 
+def run_segment_length(run: dict) -> float:
+    """growth.segment_length (m) of a run's config as report.json holds it (the default
+    where it is not given)."""
+    return float(run.get("growth", {}).get("segment_length", GrowthConfig().segment_length))
+
+
 def load_all_strands(out: str | Path) -> Strands:
     """Every grown hair of a run (before noise removal), from OUT/stages/growth.npz, with
     E_N per hair: what `hairocl export --max-noise` filters anew."""
@@ -159,7 +165,7 @@ def load_all_strands(out: str | Path) -> Strands:
         positions, count = z["positions"], z["count"]
         stop = z["stop"] if "stop" in z.files else None
     run = kept.report.get("config", {})
-    ls = float(run.get("growth", {}).get("segment_length", GrowthConfig().segment_length))
+    ls = run_segment_length(run)
     if stop is not None:
         count, _, _ = end_counts(count, stop, run_noise(run.get("noise", {})), ls)
     noise = noise_measure(positions, count, ls).astype(np.float32)
