@@ -369,6 +369,23 @@ class GrowthConfig:
                                               "preset's precision under its floor (not in the "
                                               "paper; 0: the first failed test stops it; docs/"
                                               "DECISIONS.md, 'The hair-label window')", lo=0.0)
+    seed_spacing: float = _p(0.0, "m", "hairs grown both ways from seeds on seen hair that no "
+                                       "root's hair reached, at most one per cube of this side "
+                                       "(hairocl.seeds; not in the paper; 0 (default): off). "
+                                       "A ponytail's tail, past the tie the rig cannot see "
+                                       "into, gets hair; docs/DECISIONS.md, 'Seeds on seen "
+                                       "hair'", lo=0.0)
+    seed_cover: float = _p(4e-3, "m", "a seed lies at least this far from every kept hair",
+                           gt=0.0)
+    seed_consistency: float = _p(8.0, "deg", "a seed's observed line, projected into each view "
+                                             "that sees it, is within this of that view's "
+                                             "orientation map: a point of the visual hull that "
+                                             "is not hair gets lines from different strands "
+                                             "(15: ponytail gains more, dense loses 0.016)",
+                                 gt=0.0, hi=90.0)
+    seed_scalp: float = _p(5e-3, "m", "a seed lies at least this far from the scalp (a root's "
+                                      "hair starts there)", lo=0.0)
+    seed_min_length: float = _p(10e-3, "m", "a seeded hair shorter than this is dropped", lo=0.0)
     max_length: float = _p(0.6, "m", "length limit of one hair", gt=0.0, hi=5.0)
     max_iterations: int = _p(20, "count", "Levenberg-Marquardt iterations per segment", lo=1, hi=1000)
     tolerance: float = _p(1e-6, "1", "relative energy decrease that ends the iterations", lo=0.0)

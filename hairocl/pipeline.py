@@ -133,7 +133,8 @@ class Pipeline:
 
     def grow(self, p: Prepared, lo: int = 0, hi: int | None = None) -> Growth:
         """Grow roots lo..hi-1 (all by default), checkpointed and resumed through OUT. All
-        roots make the growth stage; a range makes its own stage file (range_stage)."""
+        roots make the growth stage (the seeded hairs after them, growth.seed_spacing); a
+        range makes its own stage file (range_stage)."""
         from .reconstruct import grow_stage
         from .resume import PARTIAL
         n = len(p.roots)
@@ -146,6 +147,7 @@ class Pipeline:
                                               self.config, self.rt, self.folder,
                                               self.hashes.get("growth", ""), self.progress,
                                               self.log, PARTIAL, p.labels, p.flow)
+                pos, count, stop = self._seeded(p, pos, count, stop)
                 self.cache.put("growth", {"positions": pos, "count": count, "stop": stop},
                                self.config.run.keep_stages)
                 if self.folder is not None:
@@ -169,8 +171,9 @@ class Pipeline:
         return Growth(pos, count, stop)
 
     def merge(self, ranges: list[tuple[int, int]]) -> Growth:
-        """The ranges' growth (each grown by ``grow``), concatenated in root order and kept
-        as the growth stage, as one run would have grown it; the range files go."""
+        """The ranges' growth (each grown by ``grow``), concatenated in root order (the seeded
+        hairs after them) and kept as the growth stage, as one run would have grown it; the
+        range files go."""
         t0 = time.perf_counter()
         f = self._folder("merging")
         R = len(self.roots())
@@ -189,6 +192,8 @@ class Pipeline:
             pos[lo:hi, :, :q["positions"].shape[2]] = q["positions"]
             count[lo:hi] = q["count"]
             stop[lo:hi] = q["stop"]
+        if self.config.growth.seed_spacing > 0:
+            pos, count, stop = self._seeded(self.prepared(), pos, count, stop)
         f.save("growth", self.hashes["growth"], {"positions": pos, "count": count, "stop": stop})
         for lo, hi in ranges:
             f.drop(range_stage(lo, hi))
@@ -250,6 +255,12 @@ class Pipeline:
                                    f"prepare again")
             self._roots = Roots(**a)
         return self._roots
+
+    def _seeded(self, p: Prepared, pos, count, stop) -> tuple:
+        """The roots' hairs with the seeded hairs after them (growth.seed_spacing)."""
+        from .seeds import seeded_hairs
+        return seeded_hairs(p.volume, p.theta, p.confidence, p.labels, pos, count, stop,
+                            self.config, self.rt, p.flow, self.progress, self.log)
 
     def _range_stamp(self, lo: int, hi: int) -> str:
         return self.hashes["growth"] + f":{lo}-{hi}"

@@ -213,6 +213,7 @@ def conclude(capture: Capture, config: Config, positions: np.ndarray, count: np.
     strands = finish(positions, count, config)
     strands.report["hairs_off_hair"] = off_hair
     strands.report["hairs_unobserved_stub"] = unobserved
+    strands.report["hairs_seeded"] = int(np.sum(strands.root_index >= len(r)))
     strands.root_colours = view_colours(capture, positions, count, labels)
     if stop is not None:
         strands.report.update(growth_summary(count, stop, strands.root_index,

@@ -34,6 +34,7 @@ def test_paper_defaults():
     assert c.growth.tangent_prior == pytest.approx(0.1)
     assert c.growth.tangent_views == 0       # off: measured, not yet a default (DECISIONS)
     assert c.growth.hair_stop_window == 1.6e-3   # two failed votes in a row (DECISIONS)
+    assert c.growth.seed_spacing == 0.0   # seeds on seen hair: off, mixed over the set (DECISIONS)
     # a whole head's scalp region (docs/DECISIONS.md "Roots behind and beside the face"):
     # 100° from up beside the face, 120° behind it; no roots within 20° of the face
     r = c.roots

@@ -1,0 +1,161 @@
+"""Hairs grown both ways from seeds on seen hair that no root's hair reached (growth.seed_*;
+not in the paper: docs/DECISIONS.md, "Seeds on seen hair").
+
+The paper grows every hair from the scalp. Where the cameras see hair that no root's hair
+reaches (a ponytail's tail past the tie the rig cannot see into, hair hanging behind what
+hides it), nothing is reconstructed. A seed is a point just inside the hull's surface, at
+least growth.seed_cover from every hair grown from a root, that two cameras see, label hair, and whose
+observed line (Eq. 1-2) every camera that sees it agrees with to growth.seed_consistency:
+a point of the visual hull that is not hair gets lines from different strands, which do
+not agree. Each seed grows two half-hairs with the same step and stop rules as a root's,
+one along its line and one against it, joined into one hair that starts at the end nearer
+the scalp.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import Config
+from .roots import Roots
+from .volume import Volume
+
+SEED_DEPTH = (0.5e-3, 3e-3)   # (m) a seed lies this deep inside the hull, in every frame
+SEED_STEP = 1e-3              # (m) the line's 2D direction is read over this much of it
+
+
+def covered(points: np.ndarray, hairs: np.ndarray, radius: float) -> np.ndarray:
+    """bool [n]: points within radius of a hair point (hairs [m, 3], NaN rows ignored)."""
+    from scipy.spatial import cKDTree
+    hp = hairs[np.isfinite(hairs).all(axis=1)]
+    if len(hp) == 0 or len(points) == 0:
+        return np.zeros(len(points), bool)
+    d, _ = cKDTree(hp).query(points, distance_upper_bound=radius)
+    return np.isfinite(d) & (d < radius)
+
+
+def candidates(volume: Volume, cfg) -> np.ndarray:
+    """Voxel centres [n, 3] just inside the hull in every frame, growth.seed_scalp or more
+    from the scalp (a root's hair starts there), in voxel order."""
+    F = volume.occupancy.shape[0]
+    pts = volume.grid.centres(np.argwhere(volume.occupancy[0]))
+    ld = volume.ld(pts, 0)
+    ok = (ld >= SEED_DEPTH[0]) & (ld <= SEED_DEPTH[1]) & (volume.lh(pts) >= cfg.seed_scalp)
+    for k in range(1, F):
+        ok &= volume.ld(pts, k) >= SEED_DEPTH[0]
+    return pts[ok]
+
+
+def one_per_cell(points: np.ndarray, origin: np.ndarray, spacing: float) -> np.ndarray:
+    """The first point (in the given order) of each cube of side spacing."""
+    if len(points) == 0:
+        return points
+    cell = np.floor((points - origin) / spacing).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
+def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
+                      lines: np.ndarray, frame: int = 0) -> np.ndarray:
+    """deg [n]: the largest angle, over the cameras that see each point, between the
+    point's 3D line projected into a view and that view's orientation map there."""
+    cams = volume.cameras[:theta.shape[1]]
+    H, W = theta.shape[2:]
+    vis = volume.visible(points, frame)[:, :len(cams)]
+    worst = np.zeros(len(points))
+    for j, cam in enumerate(cams):
+        a = cam.project(points)
+        b = cam.project(points + SEED_STEP * lines)
+        phi = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
+        with np.errstate(invalid="ignore"):
+            u = np.clip(np.nan_to_num(np.rint(a[:, 0]), nan=-1), 0, W - 1).astype(int)
+            v = np.clip(np.nan_to_num(np.rint(a[:, 1]), nan=-1), 0, H - 1).astype(int)
+        d = np.abs(phi - theta[frame, j, v, u]) % np.pi
+        d = np.degrees(np.minimum(d, np.pi - d))
+        worst = np.where(vis[:, j] & np.isfinite(d), np.maximum(worst, d), worst)
+    return worst
+
+
+def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
+               kept: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
+    """Seed points [n, 3] and their observed lines [n, 3] (frame 0): see the module.
+
+    kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); labels: [C, F, H, W] with hair grown
+    by growth.hair_stop_reach, as the hair-label test reads them."""
+    from .strands import not_hair
+    cfg = config.growth
+    F = volume.occupancy.shape[0]
+    pts = candidates(volume, cfg)
+    pts = pts[~covered(pts, kept, cfg.seed_cover)]
+    pts = pts[volume.visible(pts, 0).sum(axis=1) >= 2]
+    if len(pts):
+        off = not_hair(volume, labels, np.repeat(pts[:, None], F, axis=1), 0.5)
+        pts = pts[~off.any(axis=1)]
+    pts = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
+    if len(pts) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    down = np.zeros((len(pts) * F, 3), np.float32)
+    down[:, 2] = -1.0                        # any sign: o is a line here
+    o, used = observer(np.repeat(pts, F, axis=0).astype(np.float32),
+                       np.tile(np.arange(F), len(pts)), down)
+    o, used = o.reshape(len(pts), F, 3)[:, 0].astype(np.float64), used.reshape(len(pts), F)
+    ok = (used >= 2).all(axis=1)
+    pts, o = pts[ok], o[ok]
+    ok = line_disagreement(volume, theta, pts, o) <= cfg.seed_consistency
+    return pts[ok], o[ok]
+
+
+def join_halves(pos: np.ndarray, count: np.ndarray, stop: np.ndarray, volume: Volume
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One hair per seed from its two halves (rows 0..n-1 along the line, n..2n-1 against
+    it; each starts at the seed), starting at the end nearer the scalp; its stop code is
+    the one of the half that ends at its tip."""
+    n = len(count) // 2
+    F = pos.shape[1]
+    total = count[:n] + count[n:] - 1
+    out = np.full((n, F, int(total.max(initial=1)), 3), np.nan, np.float32)
+    code = np.empty(n, np.int8)
+    for h in range(n):
+        a, b = int(count[h]), int(count[n + h])
+        line = np.concatenate([pos[n + h, :, :b][:, ::-1], pos[h, :, 1:a]], axis=1)
+        if volume.lh(line[0, -1][None])[0] < volume.lh(line[0, 0][None])[0]:
+            line, code[h] = line[:, ::-1], stop[n + h]
+        else:
+            code[h] = stop[h]
+        out[h, :, :line.shape[1]] = line
+    return out, total.astype(np.int32), code
+
+
+def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
+                 labels: np.ndarray, pos: np.ndarray, count: np.ndarray, stop: np.ndarray,
+                 config: Config, device=None, flow: np.ndarray | None = None,
+                 progress: bool = False, log=lambda m: None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The roots' growth (pos [R, F, P, 3], count, stop) with the seeded hairs after it:
+    positions [R + S, F, P', 3], counts and stop codes. growth.seed_spacing = 0: as given."""
+    from .segment import hair_reach
+    from .strands import grow, growth_machinery, past_count_nan
+    from .volume import reach_pixels
+    cfg = config.growth
+    if cfg.seed_spacing <= 0 or labels is None:
+        return pos, count, stop
+    grown = past_count_nan(pos[:, :1], np.where(count >= 2, count, 0))   # frame 0's hairs
+    machinery = growth_machinery(volume, theta, confidence, config, device, flow)
+    lab = hair_reach(labels, reach_pixels(volume, cfg.hair_stop_reach))
+    pts, lines = find_seeds(volume, lab, theta, machinery[0], grown.reshape(-1, 3), config)
+    log(f"seeds: {len(pts)} on seen hair no root's hair reached")
+    if len(pts) == 0:
+        return pos, count, stop
+    z = np.zeros((2 * len(pts), 3))
+    seeds = Roots(np.r_[pts, pts], np.r_[lines, -lines], z, z,
+                  np.full(2 * len(pts), -1, np.int32), np.ones(2 * len(pts), bool))
+    sp, sc, ss = grow(volume, seeds, theta, confidence, config, device, progress,
+                      machinery=machinery, labels=labels, flow=flow)
+    jp, jc, js = join_halves(sp, sc, ss, volume)
+    short = (jc - 1) * cfg.segment_length < cfg.seed_min_length
+    jc = np.where(short, 1, jc)                  # finish() drops hairs of one point
+    P = max(pos.shape[2], jp.shape[2])
+    out = np.full((len(count) + len(jc),) + pos.shape[1:2] + (P, 3), np.nan, np.float32)
+    out[:len(count), :, :pos.shape[2]] = pos
+    out[len(count):, :, :jp.shape[2]] = jp
+    return out, np.r_[count, jc].astype(count.dtype), np.r_[stop, js].astype(stop.dtype)

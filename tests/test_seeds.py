@@ -1,0 +1,117 @@
+"""Seeds on seen hair (hairocl.seeds, growth.seed_*): the halves joined root end first, the
+line test against the views' maps, and a reconstruction that keeps the roots' hairs as
+they were and adds seeded hairs only where no root's hair reached."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hairocl
+from hairocl.seeds import covered, join_halves, line_disagreement, one_per_cell
+from devices import DEVICE
+
+
+class _Scalp:
+    """A stand-in volume whose scalp is the plane z = 0 (lh = z) and that every camera sees."""
+
+    def __init__(self, cameras=()):
+        self.cameras = list(cameras)
+
+    def lh(self, points):
+        return np.asarray(points)[..., 2]
+
+    def visible(self, points, frame):
+        return np.ones((len(points), len(self.cameras)), bool)
+
+
+def test_halves_are_joined_from_the_end_nearer_the_scalp_with_the_tips_stop_code():
+    F, P = 2, 6
+    pos = np.full((4, F, P, 3), np.nan, np.float32)
+    z = np.arange(P, dtype=np.float32)
+    # seed 0: its forward half climbs away from the scalp (3 points), its back half goes down (4)
+    pos[0, :, :3] = np.stack([0 * z[:3], 0 * z[:3], 5 + z[:3]], -1)
+    pos[2, :, :4] = np.stack([0 * z[:4], 0 * z[:4], 5 - z[:4]], -1)
+    # seed 1: its forward half goes down (5 points), its back half climbs (2)
+    pos[1, :, :5] = np.stack([0 * z[:5] + 1, 0 * z[:5], 9 - z[:5]], -1)
+    pos[3, :, :2] = np.stack([0 * z[:2] + 1, 0 * z[:2], 9 + z[:2]], -1)
+    count = np.array([3, 5, 4, 2], np.int32)
+    stop = np.array([1, 2, 3, 4], np.int8)
+    out, n, code = join_halves(pos, count, stop, _Scalp())
+    assert n.tolist() == [6, 6]
+    assert np.array_equal(out[0, 0, :6, 2], [2, 3, 4, 5, 6, 7])      # from z = 2 up to 7
+    assert np.array_equal(out[1, 0, :6, 2], [5, 6, 7, 8, 9, 10])
+    assert code.tolist() == [1, 4]             # the half that ends at the tip
+    assert np.isfinite(out[:, :, :6]).all()
+
+
+def test_line_disagreement_is_near_zero_for_the_line_the_views_saw(small_capture_dir):
+    """Maps painted with the projection of one 3D line at a point: that line agrees with
+    every view, lines turned from it do not; the measure is the largest angle over the views."""
+    cap = hairocl.load_capture(small_capture_dir)
+    cams = cap.cameras
+    H, W = cams[0].height, cams[0].width
+    rng = np.random.default_rng(7)
+    centre = np.asarray(cap.scalp.vertices, float).mean(axis=0)
+    p = centre + rng.normal(0, 0.01, size=(1, 3))
+    line = rng.normal(size=3)
+    line /= np.linalg.norm(line)
+    theta = np.zeros((1, len(cams), H, W), np.float32)
+    for j, cam in enumerate(cams):
+        a, b = cam.project(p)[0], cam.project(p + 1e-3 * line[None])[0]
+        theta[0, j] = np.arctan2(b[1] - a[1], b[0] - a[0]) % np.pi
+    vol = _Scalp(cams)
+    assert line_disagreement(vol, theta, p, line[None])[0] < 0.05
+    off = np.cross(line, rng.normal(size=3))
+    off /= np.linalg.norm(off)
+    turned = np.cos(np.radians(40)) * line + np.sin(np.radians(40)) * off
+    worst = line_disagreement(vol, theta, p, turned[None])[0]
+    assert 5.0 < worst <= 90.0, worst
+
+
+def test_cover_and_one_seed_per_cell():
+    hairs = np.array([[0.0, 0, 0], [np.nan, np.nan, np.nan]])
+    pts = np.array([[0.003, 0, 0], [0.005, 0, 0], [0.0101, 0, 0], [0.0109, 0, 0], [0.019, 0, 0]])
+    assert covered(pts, hairs, 0.004).tolist() == [True, False, False, False, False]
+    kept = one_per_cell(pts, np.zeros(3), 0.01)
+    assert kept[:, 0].tolist() == [0.003, 0.0101]
+
+
+@pytest.fixture(scope="module")
+def seeded(small_capture_dir):
+    from hairocl.pipeline import Pipeline
+    cap = hairocl.load_capture(small_capture_dir)
+    fast = ["roots.count=600", "growth.max_length=0.04"]
+    runs = []
+    for extra in ([], ["growth.seed_spacing=0.012"]):
+        pl = Pipeline(cap, hairocl.Config().with_overrides(fast + extra), DEVICE)
+        p = pl.prepare()
+        g = pl.grow(p)
+        runs.append((p, g, pl.finish(g, p.roots, p.labels)))
+    return cap, runs
+
+
+def test_seeds_add_hairs_after_the_roots_and_leave_the_roots_hairs_as_they_were(seeded):
+    cap, ((p, g0, s0), (_, g1, s1)) = seeded
+    R = len(p.roots)
+    assert len(g0.count) == R and len(g1.count) > R
+    assert np.array_equal(g1.count[:R], g0.count) and np.array_equal(g1.stop[:R], g0.stop)
+    P = g0.positions.shape[2]
+    assert np.array_equal(g1.positions[:R, :, :P], g0.positions, equal_nan=True)
+    seeded_rows = s1.root_index >= R
+    assert s1.report["hairs_seeded"] == int(seeded_rows.sum()) > 0
+    assert s0.report["hairs_seeded"] == 0
+    cfg = hairocl.Config().growth
+    for h in np.flatnonzero(seeded_rows)[:50]:
+        n = s1.point_count[h]
+        line = s1.positions[h, 0, :n].astype(np.float64)
+        assert (n - 1) * cfg.segment_length >= cfg.seed_min_length - 1e-9
+        lh = p.volume.lh(line[[0, -1]])
+        assert lh[0] <= lh[1] + 1e-9                     # the end nearer the scalp first
+    # every seeded hair passes a seed: a point seed_cover or more from the roots' hairs
+    from hairocl.strands import past_count_nan
+    root_pts = past_count_nan(g0.positions[:, :1], np.where(g0.count >= 2, g0.count, 0))
+    rows = np.flatnonzero(seeded_rows)
+    far = [~covered(s1.positions[h, 0, :s1.point_count[h]].astype(np.float64),
+                    root_pts.reshape(-1, 3), cfg.seed_cover - 1e-6) for h in rows]
+    assert all(f.any() for f in far)
