@@ -372,9 +372,10 @@ class GrowthConfig:
     seed_spacing: float = _p(0.0, "m", "hairs grown both ways from seeds on seen hair that no "
                                        "root's hair reached, at most one per cube of this side "
                                        "(hairocl.seeds; not in the paper; 0 (default): off). "
-                                       "A ponytail's tail, past the tie the rig cannot see "
-                                       "into, gets hair; docs/DECISIONS.md, 'Seeds on seen "
-                                       "hair'", lo=0.0)
+                                       "At 4 mm, masks given: fibermesh 0.485 -> 0.619, a "
+                                       "ponytail 0.598 -> 0.656, but long and sparse hair "
+                                       "-0.01 and the small preset -0.056, so off; docs/"
+                                       "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
     seed_cover: float = _p(4e-3, "m", "a seed lies at least this far from every kept hair",
                            gt=0.0)
     seed_consistency: float = _p(8.0, "deg", "a seed's observed line, projected into each view "
