@@ -115,3 +115,22 @@ def test_seeds_add_hairs_after_the_roots_and_leave_the_roots_hairs_as_they_were(
     far = [~covered(s1.positions[h, 0, :s1.point_count[h]].astype(np.float64),
                     root_pts.reshape(-1, 3), cfg.seed_cover - 1e-6) for h in rows]
     assert all(f.any() for f in far)
+
+
+def test_merged_ranges_get_the_seeded_hairs_one_run_grows(seeded, tmp_path):
+    """The batch host grows ranges of the roots and merges them; the merge seeds as one
+    run does, so the growth stage is the same bit for bit."""
+    from hairocl.pipeline import Pipeline
+    cap, (_, (_, g1, _)) = seeded
+    cfg = hairocl.Config().with_overrides(["roots.count=600", "growth.max_length=0.04",
+                                           "growth.seed_spacing=0.012"])
+    with Pipeline(cap, cfg, DEVICE, out=tmp_path / "out") as pl:
+        p = pl.prepare()
+        R = len(p.roots)
+        ranges = [(0, R // 2), (R // 2, R)]
+        for lo, hi in ranges:
+            pl.grow(p, lo, hi)
+        g = pl.merge(ranges)
+    assert np.array_equal(g.count, g1.count) and np.array_equal(g.stop, g1.stop)
+    assert g.positions.shape == g1.positions.shape
+    assert np.array_equal(g.positions, g1.positions, equal_nan=True)
