@@ -376,8 +376,8 @@ class GrowthConfig:
                                        "ponytail 0.598 -> 0.656, but long and sparse hair "
                                        "-0.01 and the small preset -0.056, so off; docs/"
                                        "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
-    seed_cover: float = _p(4e-3, "m", "a seed lies at least this far from every kept hair",
-                           gt=0.0)
+    seed_cover: float = _p(4e-3, "m", "a seed lies at least this far from every hair grown "
+                                      "from a root (before noise removal)", gt=0.0)
     seed_consistency: float = _p(8.0, "deg", "a seed's observed line, projected into each view "
                                              "that sees it, is within this of that view's "
                                              "orientation map: a point of the visual hull that "
