@@ -85,7 +85,8 @@ def make(groom: Groom, look: str, s: dict, work: Path, seed: int = 1) -> Path:
     (a dev-set capture takes most of an hour on two cores) is made again, not reused."""
     import hairocl
     rig = s.get("rig", "paper")
-    final = work / (f"{groom.name}-{look}-{s['cameras']}c{s['width']}-f{s['frames']}"
+    size = f"{s['width']}" + ("" if s["height"] * 4 == s["width"] * 3 else f"x{s['height']}")
+    final = work / (f"{groom.name}-{look}-{s['cameras']}c{size}-f{s['frames']}"
                     + ("" if rig == "paper" else f"-{rig}"))
     if (final / "capture.toml").is_file():
         return final
@@ -228,6 +229,7 @@ def run_one(path: Path, masks_given: bool, groom: str, look: str, work: Path,
            "orientation_error_confident_deg": med_conf, **observer, **lost,
            "keying_hair_iou": 1.0 if masks_given else hair_iou(labels, truth),
            "stop_reasons": rep.get("stop_reasons"), "roots": rep.get("roots"),
+           "hairs_seeded": rep.get("hairs_seeded", 0),
            "seconds": seconds, "overrides": list(overrides)}
     if not reuse:
         shutil.rmtree(out / "stages", ignore_errors=True)
@@ -261,6 +263,8 @@ def main(argv=None) -> int:
     ap.add_argument("--looks", help="comma-separated looks (default: the set's)")
     ap.add_argument("--masks", choices=("both", "keyed", "given"), default="both")
     ap.add_argument("--cameras", type=int, help="the rig's camera count (default: the set's)")
+    ap.add_argument("--size", help="the rig's image size WxH (default: the set's, 640x480): "
+                                   "the same scene at a coarser or finer pixel")
     ap.add_argument("--set-param", dest="overrides", action="append", default=[],
                     help="section.key=value for every run (an ablation row), repeatable")
     ap.add_argument("--reuse", action="store_true",
@@ -269,6 +273,14 @@ def main(argv=None) -> int:
     ap.add_argument("--device")
     a = ap.parse_args(argv)
     s = SETS[a.set_name] if a.cameras is None else {**SETS[a.set_name], "cameras": a.cameras}
+    if a.size:
+        try:
+            w, h = (int(v) for v in a.size.lower().split("x"))
+            assert w > 0 and h > 0
+        except (ValueError, AssertionError):
+            print(f"--size: {a.size!r} is not WxH (for example 480x360)", file=sys.stderr)
+            return 2
+        s = {**s, "width": w, "height": h}
     if not DEVSET.is_dir():
         print(f"no dev set at {DEVSET} (set HAIROCL_DEVSET)", file=sys.stderr)
         return 2

@@ -369,13 +369,14 @@ class GrowthConfig:
                                               "preset's precision under its floor (not in the "
                                               "paper; 0: the first failed test stops it; docs/"
                                               "DECISIONS.md, 'The hair-label window')", lo=0.0)
-    seed_spacing: float = _p(0.0, "m", "hairs grown both ways from seeds on seen hair that no "
-                                       "root's hair reached, at most one per cube of this side "
-                                       "(hairocl.seeds; not in the paper; 0 (default): off). "
-                                       "At 4 mm, masks given: fibermesh 0.485 -> 0.619, a "
-                                       "ponytail 0.598 -> 0.656, but long and sparse hair "
-                                       "-0.01 and the small preset -0.056, so off; docs/"
-                                       "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
+    seed_spacing: float = _p(4e-3, "m", "hairs grown both ways from seeds on seen hair that no "
+                                        "root's hair reached, at most one per cube of this side "
+                                        "(hairocl.seeds; not in the paper; 0: off, the paper's "
+                                        "roots only). Over the quick set and six further "
+                                        "grooms, 28 runs, keyed and given: mean F1 +0.022, "
+                                        "fibermesh +0.10 to +0.13, a ponytail +0.05 to +0.06, "
+                                        "long, dense and sparse hair -0.004 to -0.010; docs/"
+                                        "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
     seed_cover: float = _p(4e-3, "m", "a seed lies at least this far from every hair grown "
                                       "from a root (before noise removal)", gt=0.0)
     seed_consistency: float = _p(8.0, "deg", "a seed's observed line, projected into each view "
@@ -384,6 +385,16 @@ class GrowthConfig:
                                              "is not hair gets lines from different strands "
                                              "(15: ponytail gains more, dense loses 0.016)",
                                  gt=0.0, hi=90.0)
+    seed_pixel: float = _p(1.5e-3, "m", "a view counts for a seed (the two that see it, the "
+                                        "label and line tests) only where one of its pixels "
+                                        "spans at most this at the seed: the bank's 4-8 px "
+                                        "periods then span several locks, and the line test "
+                                        "passes wherever the field is smooth. The quick set's "
+                                        "and the paper rig's pixels span 0.73-1.0 mm at the "
+                                        "hair; the small preset's 2.0-2.1 mm (seeds there: F1 "
+                                        "-0.056) and ratboy's 1.9-2.5 mm (+0.035) get none, a "
+                                        "cautious rule; 0: every view counts; docs/"
+                                        "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
     seed_scalp: float = _p(5e-3, "m", "a seed lies at least this far from the scalp (a root's "
                                       "hair starts there)", lo=0.0)
     seed_min_length: float = _p(10e-3, "m", "a seeded hair shorter than this is dropped", lo=0.0)

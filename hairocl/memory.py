@@ -26,6 +26,9 @@ FRAME_BYTES_PER_VOXEL = 1 + 2 + 12
 # measure reads float64 a slice of hairs at a time (hairocl.strands.NOISE_CHUNK); it read
 # a float64 copy of every point and its second differences before, 60 bytes in all
 GROWTH_BYTES_PER_POINT = 3 * (4 + 4 + 4)
+# and one copy more with seeds on seen hair (growth.seed_spacing): the roots' growth and the
+# stage that adds the seeded hairs after it (hairocl.seeds.seeded_hairs)
+SEED_BYTES_PER_POINT = 4 + 4 + 4
 
 
 def physical_memory() -> int:
@@ -58,7 +61,8 @@ def needs(capture: Capture, config: Config) -> dict[str, tuple[int, str]]:
                        + images),
                    f"volume.voxel_size = {v.voxel_size:g} m and volume.margin = {v.margin:g} m "
                    f"({voxels:.3g} voxels) over {F} frames"),
-        "growth": (int(points * GROWTH_BYTES_PER_POINT),
+        "growth": (int(points * (GROWTH_BYTES_PER_POINT
+                                 + (SEED_BYTES_PER_POINT if g.seed_spacing > 0 else 0))),
                    f"roots.count = {config.roots.count}, growth.max_length = {g.max_length:g} m "
                    f"at growth.segment_length = {g.segment_length:g} m over {F} frames"),
     }

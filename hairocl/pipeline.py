@@ -21,7 +21,7 @@ from .config import Config
 from .device import get_runtime
 from .memory import check_fits
 from .roots import Roots
-from .strands import Strands
+from .strands import Strands, growth_machinery
 from .volume import Volume
 
 
@@ -143,11 +143,13 @@ class Pipeline:
         if lo == 0 and hi == n:
             a = self.cache.get("growth")
             if a is None:
+                machinery = growth_machinery(p.volume, p.theta, p.confidence, self.config,
+                                             self.rt, p.flow)
                 pos, count, stop = grow_stage(p.volume, p.roots, p.theta, p.confidence,
                                               self.config, self.rt, self.folder,
                                               self.hashes.get("growth", ""), self.progress,
-                                              self.log, PARTIAL, p.labels, p.flow)
-                pos, count, stop = self._seeded(p, pos, count, stop)
+                                              self.log, PARTIAL, p.labels, p.flow, machinery)
+                pos, count, stop = self._seeded(p, pos, count, stop, machinery)
                 self.cache.put("growth", {"positions": pos, "count": count, "stop": stop},
                                self.config.run.keep_stages)
                 if self.folder is not None:
@@ -256,11 +258,11 @@ class Pipeline:
             self._roots = Roots(**a)
         return self._roots
 
-    def _seeded(self, p: Prepared, pos, count, stop) -> tuple:
+    def _seeded(self, p: Prepared, pos, count, stop, machinery: tuple | None = None) -> tuple:
         """The roots' hairs with the seeded hairs after them (growth.seed_spacing)."""
         from .seeds import seeded_hairs
         return seeded_hairs(p.volume, p.theta, p.confidence, p.labels, pos, count, stop,
-                            self.config, self.rt, p.flow, self.progress, self.log)
+                            self.config, self.rt, p.flow, self.progress, self.log, machinery)
 
     def _range_stamp(self, lo: int, hi: int) -> str:
         return self.hashes["growth"] + f":{lo}-{hi}"

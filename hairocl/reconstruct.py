@@ -133,9 +133,11 @@ def flow_stage(capture: Capture, config: Config, folder, hashes: dict, t: dict,
 def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, config: Config,
                rt, folder, stamp: str, progress: bool = False, log=lambda m: None,
                name: str = "growth.partial", labels: np.ndarray | None = None,
-               flow: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               flow: np.ndarray | None = None, machinery: tuple | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Growth of these roots, checkpointed under OUT/stages/<name> and resumed from it:
-    positions, point counts and stop codes (hairocl.strands.STOP_REASONS)."""
+    positions, point counts and stop codes (hairocl.strands.STOP_REASONS). machinery:
+    hairocl.strands.growth_machinery's, to share with the seeded hairs."""
     resume = save = None
     if folder is not None:
         resume = folder.load(name, stamp)
@@ -144,7 +146,8 @@ def grow_stage(volume: Volume, r: Roots, theta: np.ndarray, conf: np.ndarray, co
                 f"{folder.path(name)}")
         save = lambda state: folder.save(name, stamp, state)  # noqa: E731
     return grow(volume, r, theta, conf, config, rt, progress, resume, save,
-                config.run.checkpoint_seconds, labels=labels, flow=flow)
+                config.run.checkpoint_seconds, labels=labels, flow=flow,
+                machinery=machinery)
 
 
 def check_against_capture(config: Config, capture: Capture) -> None:

@@ -22,6 +22,8 @@ from .volume import Volume
 
 SEED_DEPTH = (0.5e-3, 3e-3)   # (m) a seed lies this deep inside the hull, in every frame
 SEED_STEP = 1e-3              # (m) the line's 2D direction is read over this much of it
+SEED_HAIR_SHARE = 0.5         # a seed is hair where at least this share of its views say so
+SEED_VIEWS = 2                # views that see a seed in frame 0 (a line needs two)
 
 
 def covered(points: np.ndarray, hairs: np.ndarray, radius: float) -> np.ndarray:
@@ -47,21 +49,60 @@ def candidates(volume: Volume, cfg) -> np.ndarray:
 
 
 def one_per_cell(points: np.ndarray, origin: np.ndarray, spacing: float) -> np.ndarray:
-    """The first point (in the given order) of each cube of side spacing."""
+    """Indices of the first point (in the given order) of each cube of side spacing."""
     if len(points) == 0:
-        return points
+        return np.zeros(0, np.int64)
     cell = np.floor((points - origin) / spacing).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
-    return points[np.sort(first)]
+    return np.sort(first)
+
+
+def pixel_size(cameras, points: np.ndarray) -> np.ndarray:
+    """m [n, C]: what one pixel of each camera spans at each point (its depth over the
+    focal length; inf behind the camera)."""
+    out = np.empty((len(points), len(cameras)))
+    for j, cam in enumerate(cameras):
+        z = cam.to_camera(points)[:, 2]
+        out[:, j] = np.where(z > 0, z, np.inf) / np.sqrt(cam.K[0, 0] * cam.K[1, 1])
+    return out
+
+
+def views(volume: Volume, points: np.ndarray, frame: int, cameras: int, cfg) -> np.ndarray:
+    """bool [n, C]: the cameras that see each point and resolve it: a pixel there spans at
+    most growth.seed_pixel (0: any). A coarser view blurs the locks of a seed's cell into
+    one smooth field that every view agrees with, hair or not."""
+    seen = volume.visible(points, frame)[:, :cameras]
+    if cfg.seed_pixel > 0:
+        seen &= pixel_size(volume.cameras[:cameras], points) <= cfg.seed_pixel
+    return seen
+
+
+def hair_share(volume: Volume, labels: np.ndarray, points: np.ndarray, frame: int,
+               seen: np.ndarray) -> np.ndarray:
+    """[n]: the share of the seen views whose labels (2 = hair) say hair at each point
+    (1 where no view sees it)."""
+    H, W = labels.shape[2:]
+    hair = np.zeros(seen.shape, bool)
+    for j, cam in enumerate(volume.cameras[:seen.shape[1]]):
+        uv = cam.project(points)
+        with np.errstate(invalid="ignore"):
+            u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < W) & (v < H)
+        hair[inside, j] = labels[j, frame, v[inside].astype(int), u[inside].astype(int)] == 2
+    n = seen.sum(axis=1)
+    return np.where(n > 0, (hair & seen).sum(axis=1) / np.maximum(n, 1), 1.0)
 
 
 def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
-                      lines: np.ndarray, frame: int = 0) -> np.ndarray:
-    """deg [n]: the largest angle, over the cameras that see each point, between the
-    point's 3D line projected into a view and that view's orientation map there."""
+                      lines: np.ndarray, frame: int = 0, seen: np.ndarray | None = None
+                      ) -> np.ndarray:
+    """deg [n]: the largest angle, over the views that see each point (seen [n, C]; by
+    default every camera that sees it), between the point's 3D line projected into a view
+    and that view's orientation map there."""
     cams = volume.cameras[:theta.shape[1]]
     H, W = theta.shape[2:]
-    vis = volume.visible(points, frame)[:, :len(cams)]
+    if seen is None:
+        seen = volume.visible(points, frame)[:, :len(cams)]
     worst = np.zeros(len(points))
     for j, cam in enumerate(cams):
         a = cam.project(points)
@@ -72,7 +113,7 @@ def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
             v = np.clip(np.nan_to_num(np.rint(a[:, 1]), nan=-1), 0, H - 1).astype(int)
         d = np.abs(phi - theta[frame, j, v, u]) % np.pi
         d = np.degrees(np.minimum(d, np.pi - d))
-        worst = np.where(vis[:, j] & np.isfinite(d), np.maximum(worst, d), worst)
+        worst = np.where(seen[:, j] & np.isfinite(d), np.maximum(worst, d), worst)
     return worst
 
 
@@ -82,16 +123,19 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
 
     kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); labels: [C, F, H, W] with hair grown
     by growth.hair_stop_reach, as the hair-label test reads them."""
-    from .strands import not_hair
     cfg = config.growth
-    F = volume.occupancy.shape[0]
+    F, C = volume.occupancy.shape[0], theta.shape[1]
     pts = candidates(volume, cfg)
     pts = pts[~covered(pts, kept, cfg.seed_cover)]
-    pts = pts[volume.visible(pts, 0).sum(axis=1) >= 2]
-    if len(pts):
-        off = not_hair(volume, labels, np.repeat(pts[:, None], F, axis=1), 0.5)
-        pts = pts[~off.any(axis=1)]
-    pts = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
+    seen0 = views(volume, pts, 0, C, cfg)
+    ok = (seen0.sum(axis=1) >= SEED_VIEWS) & \
+        (hair_share(volume, labels, pts, 0, seen0) >= SEED_HAIR_SHARE)
+    for k in range(1, F):
+        ok[ok] = hair_share(volume, labels, pts[ok], k,
+                            views(volume, pts[ok], k, C, cfg)) >= SEED_HAIR_SHARE
+    pts, seen0 = pts[ok], seen0[ok]
+    keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
+    pts, seen0 = pts[keep], seen0[keep]
     if len(pts) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3))
     down = np.zeros((len(pts) * F, 3), np.float32)
@@ -99,40 +143,50 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     o, used = observer(np.repeat(pts, F, axis=0).astype(np.float32),
                        np.tile(np.arange(F), len(pts)), down)
     o, used = o.reshape(len(pts), F, 3)[:, 0].astype(np.float64), used.reshape(len(pts), F)
-    ok = (used >= 2).all(axis=1)
-    pts, o = pts[ok], o[ok]
-    ok = line_disagreement(volume, theta, pts, o) <= cfg.seed_consistency
+    ok = (used >= SEED_VIEWS).all(axis=1)
+    pts, o, seen0 = pts[ok], o[ok], seen0[ok]
+    ok = line_disagreement(volume, theta, pts, o, 0, seen0) <= cfg.seed_consistency
     return pts[ok], o[ok]
 
 
-def join_halves(pos: np.ndarray, count: np.ndarray, stop: np.ndarray, volume: Volume
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def join_halves(pos: np.ndarray, count: np.ndarray, stop: np.ndarray, volume: Volume,
+                max_points: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One hair per seed from its two halves (rows 0..n-1 along the line, n..2n-1 against
     it; each starts at the seed), starting at the end nearer the scalp; its stop code is
-    the one of the half that ends at its tip."""
+    the one of the half that ends at its tip. A hair over max_points points (the roots'
+    growth.max_length) loses the rest of its tip and stops by that length."""
     n = len(count) // 2
-    F = pos.shape[1]
-    total = count[:n] + count[n:] - 1
-    out = np.full((n, F, int(total.max(initial=1)), 3), np.nan, np.float32)
-    code = np.empty(n, np.int8)
-    for h in range(n):
-        a, b = int(count[h]), int(count[n + h])
-        line = np.concatenate([pos[n + h, :, :b][:, ::-1], pos[h, :, 1:a]], axis=1)
-        if volume.lh(line[0, -1][None])[0] < volume.lh(line[0, 0][None])[0]:
-            line, code[h] = line[:, ::-1], stop[n + h]
-        else:
-            code[h] = stop[h]
-        out[h, :, :line.shape[1]] = line
+    a, b = count[:n].astype(np.int64), count[n:].astype(np.int64)   # along, against
+    total = a + b - 1
+    # the half against the line, from its tip back to the seed, then the half along it
+    ends = np.stack([pos[n + np.arange(n), 0, b - 1], pos[np.arange(n), 0, a - 1]], axis=1)
+    lh = volume.lh(ends.reshape(-1, 3).astype(np.float64)).reshape(n, 2)
+    flip = lh[:, 1] < lh[:, 0]
+    code = np.where(flip, stop[n:], stop[:n]).astype(np.int8)
+    P = int(total.max(initial=1))
+    i = np.arange(P)[None]
+    k = np.where(flip[:, None], total[:, None] - 1 - i, i)   # the index along the unflipped line
+    row = np.where(k < b[:, None], n + np.arange(n)[:, None], np.arange(n)[:, None])
+    pt = np.where(k < b[:, None], b[:, None] - 1 - k, k - b[:, None] + 1)
+    valid = i < total[:, None]
+    out = pos[row, :, np.where(valid, pt, 0)].transpose(0, 2, 1, 3).copy()   # [n, F, P, 3]
+    out[~np.broadcast_to(valid[:, None], out.shape[:3])] = np.nan
+    if max_points is not None and P > max_points:
+        from .strands import STOP_REASONS
+        code = np.where(total > max_points, STOP_REASONS.index("max_length"), code).astype(np.int8)
+        total = np.minimum(total, max_points)
+        out = out[:, :, :max_points]
     return out, total.astype(np.int32), code
 
 
 def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
                  labels: np.ndarray, pos: np.ndarray, count: np.ndarray, stop: np.ndarray,
                  config: Config, device=None, flow: np.ndarray | None = None,
-                 progress: bool = False, log=lambda m: None
+                 progress: bool = False, log=lambda m: None, machinery: tuple | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The roots' growth (pos [R, F, P, 3], count, stop) with the seeded hairs after it:
-    positions [R + S, F, P', 3], counts and stop codes. growth.seed_spacing = 0: as given."""
+    positions [R + S, F, P', 3], counts and stop codes. growth.seed_spacing = 0: as given.
+    machinery: growth_machinery's, when the roots' growth built it already."""
     from .segment import hair_reach
     from .strands import grow, growth_machinery, past_count_nan
     from .volume import reach_pixels
@@ -140,7 +194,7 @@ def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
     if cfg.seed_spacing <= 0 or labels is None:
         return pos, count, stop
     grown = past_count_nan(pos[:, :1], np.where(count >= 2, count, 0))   # frame 0's hairs
-    machinery = growth_machinery(volume, theta, confidence, config, device, flow)
+    machinery = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
     lab = hair_reach(labels, reach_pixels(volume, cfg.hair_stop_reach))
     pts, lines = find_seeds(volume, lab, theta, machinery[0], grown.reshape(-1, 3), config)
     log(f"seeds: {len(pts)} on seen hair no root's hair reached")
@@ -151,7 +205,8 @@ def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
                   np.full(2 * len(pts), -1, np.int32), np.ones(2 * len(pts), bool))
     sp, sc, ss = grow(volume, seeds, theta, confidence, config, device, progress,
                       machinery=machinery, labels=labels, flow=flow)
-    jp, jc, js = join_halves(sp, sc, ss, volume)
+    max_points = int(np.floor(cfg.max_length / cfg.segment_length)) + 1
+    jp, jc, js = join_halves(sp, sc, ss, volume, max_points)
     short = (jc - 1) * cfg.segment_length < cfg.seed_min_length
     jc = np.where(short, 1, jc)                  # finish() drops hairs of one point
     P = max(pos.shape[2], jp.shape[2])

@@ -222,3 +222,25 @@ def test_stop_tips_say_which_rule_ended_hairs_on_true_hair_with_much_of_it_left(
     assert (out["near_share"], out["early_share"], out["left_mm"]) == (1.0, 0.0, 2.0)
     assert unseen["near_share"] == 0.0 and "left_mm" not in unseen
     assert got["max_length"] == {"hairs": 0} and lab["length_mm"] == 30.0
+
+
+def test_accuracy_size_names_the_capture_and_refuses_what_is_not_w_by_h(tmp_path, monkeypatch,
+                                                                         capsys):
+    """--size WxH renders the set's scene at another pixel; a 4:3 size keeps the set's
+    naming (the width), another aspect adds its height, so no two sizes share a folder."""
+    from bench import accuracy
+    sizes = []
+
+    def render(path, preset, **kw):
+        sizes.append((kw["width"], kw["height"]))
+        (Path(path) / "images").mkdir(parents=True)
+        (Path(path) / "capture.toml").write_text("frames = 2\n")
+
+    monkeypatch.setattr(hairocl.synth, "make_capture", render)
+    q = accuracy.SETS["quick"]
+    a = accuracy.make(accuracy.GROOMS["wavy"], "studio", {**q, "width": 480, "height": 360}, tmp_path)
+    b = accuracy.make(accuracy.GROOMS["wavy"], "studio", {**q, "width": 480, "height": 270}, tmp_path)
+    assert (a.name, b.name) == ("wavy-studio-6c480-f2", "wavy-studio-6c480x270-f2")
+    assert sizes == [(480, 360), (480, 270)]
+    assert accuracy.main(["--size", "480by360", "--work", str(tmp_path)]) == 2
+    assert "--size: '480by360' is not WxH" in capsys.readouterr().err

@@ -34,7 +34,8 @@ def test_paper_defaults():
     assert c.growth.tangent_prior == pytest.approx(0.1)
     assert c.growth.tangent_views == 0       # off: measured, not yet a default (DECISIONS)
     assert c.growth.hair_stop_window == 1.6e-3   # two failed votes in a row (DECISIONS)
-    assert c.growth.seed_spacing == 0.0   # seeds on seen hair: off, mixed over the set (DECISIONS)
+    assert c.growth.seed_spacing == 0.004   # seeds on seen hair (DECISIONS)
+    assert c.growth.seed_pixel == 1.5e-3     # ... only from views that resolve them
     # a whole head's scalp region (docs/DECISIONS.md "Roots behind and beside the face"):
     # 100° from up beside the face, 120° behind it; no roots within 20° of the face
     r = c.roots
@@ -202,6 +203,9 @@ def test_sizes_the_machine_cannot_hold_are_refused_up_front(small_capture_dir, t
     from hairocl.memory import check_fits, needs, physical_memory
     check_fits(cap, Config())
     assert all(0 < n < physical_memory() for n, _ in needs(cap, Config()).values())
+    # seeds on seen hair keep one more copy of the growth (hairocl.seeds.seeded_hairs)
+    off = needs(cap, Config().with_overrides(["growth.seed_spacing=0"]))["growth"][0]
+    assert needs(cap, Config())["growth"][0] == pytest.approx(off * 4 / 3, rel=1e-6)
 
 
 def test_no_signal_fails_with_its_reason(capture_copy):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.seeds import covered, join_halves, line_disagreement, one_per_cell
+from hairocl.seeds import (covered, join_halves, line_disagreement, one_per_cell,
+                           pixel_size, views)
 from devices import DEVICE
 
 
@@ -74,7 +75,45 @@ def test_cover_and_one_seed_per_cell():
     pts = np.array([[0.003, 0, 0], [0.005, 0, 0], [0.0101, 0, 0], [0.0109, 0, 0], [0.019, 0, 0]])
     assert covered(pts, hairs, 0.004).tolist() == [True, False, False, False, False]
     kept = one_per_cell(pts, np.zeros(3), 0.01)
-    assert kept[:, 0].tolist() == [0.003, 0.0101]
+    assert kept.tolist() == [0, 2]
+    assert one_per_cell(pts[::-1], np.zeros(3), 0.01).tolist() == [0, 3]   # 0.019 and 0.005
+
+
+def test_a_joined_hair_over_the_length_limit_loses_its_tip_and_stops_by_length():
+    F, P = 1, 8
+    pos = np.full((2, F, P, 3), np.nan, np.float32)
+    z = np.arange(P, dtype=np.float32)
+    pos[0, 0] = np.stack([0 * z, 0 * z, 10 + z], -1)          # along: climbs to z = 17
+    pos[1, 0, :5] = np.stack([0 * z[:5], 0 * z[:5], 10 - z[:5]], -1)   # against: down to 6
+    out, n, code = join_halves(pos, np.array([8, 5], np.int32), np.array([1, 3], np.int8),
+                               _Scalp(), max_points=9)
+    from hairocl.strands import STOP_REASONS
+    assert n.tolist() == [9] and out.shape[2] == 9
+    assert np.array_equal(out[0, 0, :, 2], np.arange(6, 15))    # from the scalp end, 9 points
+    assert code.tolist() == [STOP_REASONS.index("max_length")]
+    _, n, code = join_halves(pos, np.array([8, 5], np.int32), np.array([1, 3], np.int8),
+                             _Scalp(), max_points=12)
+    assert n.tolist() == [12] and code.tolist() == [1]
+
+
+def test_a_view_counts_for_a_seed_only_where_it_resolves_it(small_capture_dir):
+    """pixel_size is what one pixel spans there (a 1-pixel step across the image moves the
+    point that far); views() drops the cameras whose pixels are over growth.seed_pixel."""
+    cap = hairocl.load_capture(small_capture_dir)
+    cam = cap.cameras[0]
+    centre = np.asarray(cap.scalp.vertices, float).mean(axis=0)
+    p = centre[None] + np.random.default_rng(3).normal(0, 0.01, size=(5, 3))
+    size = pixel_size(cap.cameras, p)
+    right = cam.R[0] / np.linalg.norm(cam.R[0])                 # the camera's x axis, world
+    du = cam.project(p + 1e-4 * right)[:, 0] - cam.project(p)[:, 0]
+    assert np.allclose(size[:, 0], 1e-4 / du, rtol=0.02)
+    assert (size > 1.5e-3).all()                                 # the small preset: ~2 mm
+
+    vol = _Scalp(cap.cameras)
+    cfg = hairocl.Config().growth
+    assert not views(vol, p, 0, len(cap.cameras), cfg).any()
+    loose = hairocl.Config().with_overrides(["growth.seed_pixel=0"]).growth
+    assert views(vol, p, 0, len(cap.cameras), loose).all()
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +122,7 @@ def seeded(small_capture_dir):
     cap = hairocl.load_capture(small_capture_dir)
     fast = ["roots.count=600", "growth.max_length=0.04"]
     runs = []
-    for extra in ([], ["growth.seed_spacing=0.012"]):
+    for extra in ([], ["growth.seed_spacing=0.012", "growth.seed_pixel=0"]):
         pl = Pipeline(cap, hairocl.Config().with_overrides(fast + extra), DEVICE)
         p = pl.prepare()
         g = pl.grow(p)
@@ -123,7 +162,8 @@ def test_merged_ranges_get_the_seeded_hairs_one_run_grows(seeded, tmp_path):
     from hairocl.pipeline import Pipeline
     cap, (_, (_, g1, _)) = seeded
     cfg = hairocl.Config().with_overrides(["roots.count=600", "growth.max_length=0.04",
-                                           "growth.seed_spacing=0.012"])
+                                           "growth.seed_spacing=0.012",
+                                           "growth.seed_pixel=0"])
     with Pipeline(cap, cfg, DEVICE, out=tmp_path / "out") as pl:
         p = pl.prepare()
         R = len(p.roots)
