@@ -387,14 +387,14 @@ class GrowthConfig:
                                  gt=0.0, hi=90.0)
     seed_pixel: float = _p(1.5e-3, "m", "a view counts for a seed (the two that see it, the "
                                         "label and line tests) only where one of its pixels "
-                                        "spans at most this at the seed: the bank's 4-8 px "
-                                        "periods then span several locks, and the line test "
-                                        "passes wherever the field is smooth. The quick set's "
-                                        "and the paper rig's pixels span 0.73-1.0 mm at the "
-                                        "hair; the small preset's 2.0-2.1 mm (seeds there: F1 "
-                                        "-0.056) and ratboy's 1.9-2.5 mm (+0.035) get none, a "
-                                        "cautious rule; 0: every view counts; docs/"
-                                        "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
+                                        "spans at most this at the seed. A cautious stand-in: "
+                                        "it keeps the small preset (2.0-2.1 mm a pixel, whose "
+                                        "seeds lie a median 18.5 mm off the hair and cost F1 "
+                                        "0.056) as it was, and gives up ratboy's +0.035 "
+                                        "(1.9-2.5 mm) and fibermesh's +0.055 at 320x240 "
+                                        "(1.9-2.0 mm). The quick and paper rigs span 0.73-1.0 "
+                                        "mm; 0: every view counts; docs/DECISIONS.md, 'Seeds "
+                                        "on seen hair'", lo=0.0)
     seed_scalp: float = _p(5e-3, "m", "a seed lies at least this far from the scalp (a root's "
                                       "hair starts there)", lo=0.0)
     seed_min_length: float = _p(10e-3, "m", "a seeded hair shorter than this is dropped", lo=0.0)
