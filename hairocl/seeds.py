@@ -68,9 +68,9 @@ def pixel_size(cameras, points: np.ndarray) -> np.ndarray:
 
 
 def views(volume: Volume, points: np.ndarray, frame: int, cameras: int, cfg) -> np.ndarray:
-    """bool [n, C]: the cameras that see each point and resolve it: a pixel there spans at
-    most growth.seed_pixel (0: any). A coarser view blurs the locks of a seed's cell into
-    one smooth field that every view agrees with, hair or not."""
+    """bool [n, C]: the cameras that see each point with a pixel there of at most
+    growth.seed_pixel (0: any). A cautious stand-in for a test of the hull's fit: it keeps
+    the small preset's loose hull unseeded (docs/DECISIONS.md, 'Seeds on seen hair')."""
     seen = volume.visible(points, frame)[:, :cameras]
     if cfg.seed_pixel > 0:
         seen &= pixel_size(volume.cameras[:cameras], points) <= cfg.seed_pixel
@@ -81,14 +81,8 @@ def hair_share(volume: Volume, labels: np.ndarray, points: np.ndarray, frame: in
                seen: np.ndarray) -> np.ndarray:
     """[n]: the share of the seen views whose labels (2 = hair) say hair at each point
     (1 where no view sees it)."""
-    H, W = labels.shape[2:]
-    hair = np.zeros(seen.shape, bool)
-    for j, cam in enumerate(volume.cameras[:seen.shape[1]]):
-        uv = cam.project(points)
-        with np.errstate(invalid="ignore"):
-            u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
-        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < W) & (v < H)
-        hair[inside, j] = labels[j, frame, v[inside].astype(int), u[inside].astype(int)] == 2
+    from .strands import hair_labelled
+    hair = hair_labelled(volume.cameras[:seen.shape[1]], labels, points, frame)
     n = seen.sum(axis=1)
     return np.where(n > 0, (hair & seen).sum(axis=1) / np.maximum(n, 1), 1.0)
 

@@ -215,6 +215,20 @@ def noise_threshold(noise: np.ndarray, cfg: NoiseConfig, lengths: np.ndarray | N
     return med + cfg.mad_k * float(np.median(np.abs(noise - med)))
 
 
+def hair_labelled(cameras, labels: np.ndarray, points: np.ndarray, frame: int) -> np.ndarray:
+    """bool [n, C]: each camera's label at each point's pixel is hair (2); False off the
+    image or behind the camera. labels: uint8 [C, F, H, W]."""
+    H, W = labels.shape[2:]
+    hair = np.zeros((len(points), len(cameras)), bool)
+    for j, cam in enumerate(cameras):
+        uv = cam.project(points)
+        with np.errstate(invalid="ignore"):
+            u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & (u < W) & (v < H)
+        hair[inside, j] = labels[j, frame, v[inside].astype(int), u[inside].astype(int)] == 2
+    return hair
+
+
 def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: float
              ) -> np.ndarray:
     """bool [n, F]: the tip is not hair in that frame, by the labels of the cameras that see
@@ -228,17 +242,7 @@ def not_hair(volume: Volume, labels: np.ndarray, points: np.ndarray, min_share: 
     for k in range(F):
         p = points[:, k]
         vis = volume.visible(p, k)[:, :C]
-        hair = np.zeros((n, C), bool)
-        for j, cam in enumerate(volume.cameras[:C]):
-            uv = cam.project(p)
-            with np.errstate(invalid="ignore"):
-                u = np.rint(uv[:, 0])
-                v = np.rint(uv[:, 1])
-            inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (v >= 0) & \
-                (u < labels.shape[3]) & (v < labels.shape[2])
-            lab = np.zeros(n, np.uint8)
-            lab[inside] = labels[j, k, v[inside].astype(int), u[inside].astype(int)]
-            hair[:, j] = lab == 2
+        hair = hair_labelled(volume.cameras[:C], labels, p, k)
         seen = vis.sum(axis=1)
         share = (hair & vis).sum(axis=1) / np.maximum(seen, 1)
         out[:, k] = (seen > 0) & (share < min_share)
