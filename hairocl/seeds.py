@@ -18,7 +18,7 @@ import numpy as np
 
 from .config import Config
 from .roots import Roots
-from .volume import Volume
+from .volume import Volume, pixel_metres
 
 SEED_DEPTH = (0.5e-3, 3e-3)   # (m) a seed lies this deep inside the hull, in every frame
 SEED_STEP = 1e-3              # (m) the line's 2D direction is read over this much of it
@@ -57,23 +57,13 @@ def one_per_cell(points: np.ndarray, origin: np.ndarray, spacing: float) -> np.n
     return np.sort(first)
 
 
-def pixel_size(cameras, points: np.ndarray) -> np.ndarray:
-    """m [n, C]: what one pixel of each camera spans at each point (its depth over the
-    focal length; inf behind the camera)."""
-    out = np.empty((len(points), len(cameras)))
-    for j, cam in enumerate(cameras):
-        z = cam.to_camera(points)[:, 2]
-        out[:, j] = np.where(z > 0, z, np.inf) / np.sqrt(cam.K[0, 0] * cam.K[1, 1])
-    return out
-
-
 def views(volume: Volume, points: np.ndarray, frame: int, cameras: int, cfg) -> np.ndarray:
     """bool [n, C]: the cameras that see each point with a pixel there of at most
     growth.seed_pixel (0: any). A cautious stand-in for a test of the hull's fit: it keeps
     the small preset's loose hull unseeded (docs/DECISIONS.md, 'Seeds on seen hair')."""
     seen = volume.visible(points, frame)[:, :cameras]
     if cfg.seed_pixel > 0:
-        seen &= pixel_size(volume.cameras[:cameras], points) <= cfg.seed_pixel
+        seen &= pixel_metres(volume.cameras[:cameras], points) <= cfg.seed_pixel
     return seen
 
 

@@ -259,14 +259,24 @@ def bits_dtype(n_cameras: int):
     raise ValueError(f"{n_cameras} cameras: visibility bits support at most 64")
 
 
+def pixel_metres(cams: list[Camera], points: np.ndarray) -> np.ndarray:
+    """m [n, C]: what one pixel of each camera spans at each point (depth over the focal
+    length, sqrt(fx fy) for non-square pixels; inf where the point is not in front of it)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    out = np.empty((len(pts), len(cams)))
+    for j, cam in enumerate(cams):
+        z = cam.to_camera(pts)[:, 2]
+        out[:, j] = np.where(z > 1e-6, z, np.inf) / np.sqrt(cam.K[0, 0] * cam.K[1, 1])
+    return out
+
+
 def pixels_per_metre(cams: list[Camera], grid: Grid) -> np.ndarray:
-    """[C]: how many of each camera's pixels a metre spans at the grid's centre (focal length
-    over depth; inf for a camera the centre is not in front of)."""
+    """[C]: how many of each camera's pixels a metre spans at the grid's centre (inf for a
+    camera the centre is not in front of)."""
     centre = grid.origin + np.array(grid.shape) * grid.voxel_size / 2
-    z = np.array([float(c.to_camera(centre)[2]) for c in cams])
-    fx = np.array([c.K[0, 0] for c in cams], np.float64)
+    size = pixel_metres(cams, centre[None])[0]
     with np.errstate(divide="ignore"):
-        return np.where(z > 1e-6, fx / np.maximum(z, 1e-6), np.inf)
+        return np.where(np.isfinite(size), 1.0 / size, np.inf)
 
 
 def reach_pixels(volume: Volume, reach: float) -> np.ndarray:

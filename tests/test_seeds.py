@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.seeds import (covered, join_halves, line_disagreement, one_per_cell,
-                           pixel_size, views)
+from hairocl.seeds import covered, join_halves, line_disagreement, one_per_cell, views
+from hairocl.volume import pixel_metres
 from devices import DEVICE
 
 
@@ -97,13 +97,13 @@ def test_a_joined_hair_over_the_length_limit_loses_its_tip_and_stops_by_length()
 
 
 def test_a_view_counts_for_a_seed_only_where_it_resolves_it(small_capture_dir):
-    """pixel_size is what one pixel spans there (a 1-pixel step across the image moves the
+    """pixel_metres is what one pixel spans there (a 1-pixel step across the image moves the
     point that far); views() drops the cameras whose pixels are over growth.seed_pixel."""
     cap = hairocl.load_capture(small_capture_dir)
     cam = cap.cameras[0]
     centre = np.asarray(cap.scalp.vertices, float).mean(axis=0)
     p = centre[None] + np.random.default_rng(3).normal(0, 0.01, size=(5, 3))
-    size = pixel_size(cap.cameras, p)
+    size = pixel_metres(cap.cameras, p)
     right = cam.R[0] / np.linalg.norm(cam.R[0])                 # the camera's x axis, world
     du = cam.project(p + 1e-4 * right)[:, 0] - cam.project(p)[:, 0]
     assert np.allclose(size[:, 0], 1e-4 / du, rtol=0.02)
