@@ -3,13 +3,14 @@ not in the paper: docs/DECISIONS.md, "Seeds on seen hair").
 
 The paper grows every hair from the scalp. Where the cameras see hair that no root's hair
 reaches (a ponytail's tail past the tie the rig cannot see into, hair hanging behind what
-hides it), nothing is reconstructed. A seed is a point just inside the hull's surface, at
-least growth.seed_cover from every hair grown from a root, that two cameras see, label hair, and whose
-observed line (Eq. 1-2) every camera that sees it agrees with to growth.seed_consistency:
-a point of the visual hull that is not hair gets lines from different strands, which do
-not agree. Each seed grows two half-hairs with the same step and stop rules as a root's,
-one along its line and one against it, joined into one hair that starts at the end nearer
-the scalp.
+hides it), nothing is reconstructed. A seed is a point just inside the hull's surface,
+at least growth.seed_cover from every hair grown from a root, that two cameras see, label
+hair, and whose observed line (Eq. 1-2) every camera that sees it agrees with to
+growth.seed_consistency: a point of the visual hull that is not hair gets lines from
+different strands, which do not agree. Each cube of growth.seed_spacing keeps one
+(growth.seed_pick: its first candidate, or the one whose views agree best). Each seed
+grows two half-hairs with the same step and stop rules as a root's, one along its line and
+one against it, joined into one hair that starts at the end nearer the scalp.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from .config import Config
 from .roots import Roots
 from .volume import Volume, pixel_metres
 
-SEED_DEPTH = (0.5e-3, 3e-3)   # (m) a seed lies this deep inside the hull, in every frame
+SEED_NEAR = 0.5e-3            # (m) a seed lies at least this deep inside the hull (the far
+                              # edge of its band is growth.seed_depth)
 SEED_STEP = 1e-3              # (m) the line's 2D direction is read over this much of it
 SEED_HAIR_SHARE = 0.5         # a seed is hair where at least this share of its views say so
 SEED_VIEWS = 2                # views that see a seed in frame 0 (a line needs two)
@@ -37,24 +39,40 @@ def covered(points: np.ndarray, hairs: np.ndarray, radius: float) -> np.ndarray:
 
 
 def candidates(volume: Volume, cfg) -> np.ndarray:
-    """Voxel centres [n, 3] just inside the hull in every frame, growth.seed_scalp or more
-    from the scalp (a root's hair starts there), in voxel order."""
+    """Voxel centres [n, 3] SEED_NEAR to growth.seed_depth inside the hull in every frame,
+    growth.seed_scalp or more from the scalp (a root's hair starts there), in voxel order."""
     F = volume.occupancy.shape[0]
     pts = volume.grid.centres(np.argwhere(volume.occupancy[0]))
     ld = volume.ld(pts, 0)
-    ok = (ld >= SEED_DEPTH[0]) & (ld <= SEED_DEPTH[1]) & (volume.lh(pts) >= cfg.seed_scalp)
+    ok = (ld >= SEED_NEAR) & (ld <= cfg.seed_depth) & (volume.lh(pts) >= cfg.seed_scalp)
     for k in range(1, F):
-        ok &= volume.ld(pts, k) >= SEED_DEPTH[0]
+        ok &= volume.ld(pts, k) >= SEED_NEAR
     return pts[ok]
 
 
-def one_per_cell(points: np.ndarray, origin: np.ndarray, spacing: float) -> np.ndarray:
-    """Indices of the first point (in the given order) of each cube of side spacing."""
+def one_per_cell(points: np.ndarray, origin: np.ndarray, spacing: float,
+                 score: np.ndarray | None = None) -> np.ndarray:
+    """Indices, in the given order, of one point per cube of side spacing: the one of lowest
+    score (the first in the given order where none is given or scores tie)."""
     if len(points) == 0:
         return np.zeros(0, np.int64)
     cell = np.floor((points - origin) / spacing).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    return np.sort(first)
+    rank = np.zeros(len(points)) if score is None else np.asarray(score, np.float64)
+    order = np.lexsort((np.arange(len(points)), rank, cell[:, 2], cell[:, 1], cell[:, 0]))
+    c = cell[order]
+    first = np.r_[True, (np.diff(c, axis=0) != 0).any(axis=1)]
+    return np.sort(order[first])
+
+
+def cell_share(points: np.ndarray, passed: np.ndarray, origin: np.ndarray,
+               spacing: float) -> np.ndarray:
+    """[n]: the share of the points in each point's cube of side spacing that passed."""
+    if len(points) == 0:
+        return np.zeros(0)
+    cell = np.floor((points - origin) / spacing).astype(np.int64)
+    _, inv = np.unique(cell, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    return (np.bincount(inv, passed.astype(np.float64)) / np.bincount(inv))[inv]
 
 
 def views(volume: Volume, points: np.ndarray, frame: int, cameras: int, cfg) -> np.ndarray:
@@ -105,8 +123,8 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
                kept: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
     """Seed points [n, 3] and their observed lines [n, 3] (frame 0): see the module.
 
-    kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); labels: [C, F, H, W] with hair grown
-    by growth.hair_stop_reach, as the hair-label test reads them."""
+    kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); labels: [C, F, H, W]
+    with hair grown by growth.hair_stop_reach, as the hair-label test reads them."""
     cfg = config.growth
     F, C = volume.occupancy.shape[0], theta.shape[1]
     pts = candidates(volume, cfg)
@@ -118,8 +136,9 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
         ok[ok] = hair_share(volume, labels, pts[ok], k,
                             views(volume, pts[ok], k, C, cfg)) >= SEED_HAIR_SHARE
     pts, seen0 = pts[ok], seen0[ok]
-    keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
-    pts, seen0 = pts[keep], seen0[keep]
+    if cfg.seed_pick == "first":
+        keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
+        pts, seen0 = pts[keep], seen0[keep]
     if len(pts) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3))
     down = np.zeros((len(pts) * F, 3), np.float32)
@@ -129,8 +148,15 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     o, used = o.reshape(len(pts), F, 3)[:, 0].astype(np.float64), used.reshape(len(pts), F)
     ok = (used >= SEED_VIEWS).all(axis=1)
     pts, o, seen0 = pts[ok], o[ok], seen0[ok]
-    ok = line_disagreement(volume, theta, pts, o, 0, seen0) <= cfg.seed_consistency
-    return pts[ok], o[ok]
+    worst = line_disagreement(volume, theta, pts, o, 0, seen0)
+    ok = worst <= cfg.seed_consistency
+    if cfg.seed_pick == "best":
+        ok &= cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing) >= cfg.seed_cell_share
+    pts, o, worst = pts[ok], o[ok], worst[ok]
+    if cfg.seed_pick == "best":
+        keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing, worst)
+        pts, o = pts[keep], o[keep]
+    return pts, o
 
 
 def join_halves(pos: np.ndarray, count: np.ndarray, stop: np.ndarray, volume: Volume,

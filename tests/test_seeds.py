@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.seeds import covered, join_halves, line_disagreement, one_per_cell, views
+from hairocl.seeds import (cell_share, covered, join_halves, line_disagreement, one_per_cell,
+                           views)
 from hairocl.volume import pixel_metres
 from devices import DEVICE
 
@@ -77,6 +78,13 @@ def test_cover_and_one_seed_per_cell():
     kept = one_per_cell(pts, np.zeros(3), 0.01)
     assert kept.tolist() == [0, 2]
     assert one_per_cell(pts[::-1], np.zeros(3), 0.01).tolist() == [0, 3]   # 0.019 and 0.005
+    # with a score, each cell keeps its lowest (ties: the first); the order stays the given one
+    score = np.array([5.0, 1.0, 2.0, 2.0, 3.0])
+    assert one_per_cell(pts, np.zeros(3), 0.01, score).tolist() == [1, 2]
+    assert one_per_cell(pts[::-1], np.zeros(3), 0.01, score[::-1]).tolist() == [1, 3]
+    # growth.seed_cell_share reads the share of a cube's candidates that passed
+    passed = np.array([True, False, True, False, False])
+    assert np.allclose(cell_share(pts, passed, np.zeros(3), 0.01), [0.5, 0.5, 1 / 3, 1 / 3, 1 / 3])
 
 
 def test_a_joined_hair_over_the_length_limit_loses_its_tip_and_stops_by_length():
