@@ -50,17 +50,22 @@ def candidates(volume: Volume, cfg) -> np.ndarray:
     return pts[ok]
 
 
+def _cells(points: np.ndarray, origin: np.ndarray, spacing: float) -> np.ndarray:
+    """int [n]: an id per cube of side spacing (ids ordered as the cubes' x, y, z)."""
+    cell = np.floor((points - origin) / spacing).astype(np.int64)
+    return np.unique(cell, axis=0, return_inverse=True)[1].reshape(-1)
+
+
 def one_per_cell(points: np.ndarray, origin: np.ndarray, spacing: float,
                  score: np.ndarray | None = None) -> np.ndarray:
     """Indices, in the given order, of one point per cube of side spacing: the one of lowest
     score (the first in the given order where none is given or scores tie)."""
     if len(points) == 0:
         return np.zeros(0, np.int64)
-    cell = np.floor((points - origin) / spacing).astype(np.int64)
+    ids = _cells(points, origin, spacing)
     rank = np.zeros(len(points)) if score is None else np.asarray(score, np.float64)
-    order = np.lexsort((np.arange(len(points)), rank, cell[:, 2], cell[:, 1], cell[:, 0]))
-    c = cell[order]
-    first = np.r_[True, (np.diff(c, axis=0) != 0).any(axis=1)]
+    order = np.lexsort((np.arange(len(points)), rank, ids))
+    first = np.r_[True, np.diff(ids[order]) != 0]
     return np.sort(order[first])
 
 
@@ -69,10 +74,8 @@ def cell_share(points: np.ndarray, passed: np.ndarray, origin: np.ndarray,
     """[n]: the share of the points in each point's cube of side spacing that passed."""
     if len(points) == 0:
         return np.zeros(0)
-    cell = np.floor((points - origin) / spacing).astype(np.int64)
-    _, inv = np.unique(cell, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    return (np.bincount(inv, passed.astype(np.float64)) / np.bincount(inv))[inv]
+    ids = _cells(points, origin, spacing)
+    return (np.bincount(ids, passed.astype(np.float64)) / np.bincount(ids))[ids]
 
 
 def views(volume: Volume, points: np.ndarray, frame: int, cameras: int, cfg) -> np.ndarray:
@@ -149,14 +152,13 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     ok = (used >= SEED_VIEWS).all(axis=1)
     pts, o, seen0 = pts[ok], o[ok], seen0[ok]
     worst = line_disagreement(volume, theta, pts, o, 0, seen0)
-    ok = worst <= cfg.seed_consistency
+    keep = np.flatnonzero(worst <= cfg.seed_consistency)
     if cfg.seed_pick == "best":
-        ok &= cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing) >= cfg.seed_cell_share
-    pts, o, worst = pts[ok], o[ok], worst[ok]
-    if cfg.seed_pick == "best":
-        keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing, worst)
-        pts, o = pts[keep], o[keep]
-    return pts, o
+        ok = worst <= cfg.seed_consistency
+        keep = np.flatnonzero(ok & (cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing)
+                                    >= cfg.seed_cell_share))
+        keep = keep[one_per_cell(pts[keep], volume.grid.origin, cfg.seed_spacing, worst[keep])]
+    return pts[keep], o[keep]
 
 
 def join_halves(pos: np.ndarray, count: np.ndarray, stop: np.ndarray, volume: Volume,
