@@ -385,18 +385,28 @@ class GrowthConfig:
                                              "is not hair gets lines from different strands "
                                              "(15: ponytail gains more, dense loses 0.016)",
                                  gt=0.0, hi=90.0)
-    seed_depth: float = _p(3e-3, "m", "a seed lies 0.5 mm to this deep inside the hull in every "
-                                      "frame (0.5-9 mm with seed_pick = 'best': fibermesh "
-                                      "0.619 -> 0.754, sparse 0.670 -> 0.608, masks given; "
-                                      "measured, not adopted: bench/README.md, 'The seed a "
-                                      "cell keeps')", gt=0.5e-3)
-    seed_pick: str = _p("first", "-", "which candidate a cube of seed_spacing keeps: 'first' "
-                                      "(default) its first in voxel order, if that one passes "
-                                      "the line test; 'best' the one whose views agree best of "
-                                      "those that pass it", choices=("first", "best"))
+    seed_depth: float = _p(9e-3, "m", "a seed lies 0.5 mm to this deep inside the hull in every "
+                                      "frame (the seen hair lies 4-28 mm in on one-sided rigs; "
+                                      "3 mm until the seventh stop of 2026-12-21: docs/"
+                                      "DECISIONS.md, 'The best seed of a cube')", gt=0.5e-3)
+    seed_pick: str = _p("best", "-", "which candidate a cube of seed_spacing keeps: 'best' "
+                                     "(default) the one whose views agree best of those that "
+                                     "pass the line test; 'first' (until the seventh stop of "
+                                     "2026-12-21) its first in voxel order, if that one passes",
+                         choices=("first", "best"))
     seed_cell_share: float = _p(0.0, "1", "seed_pick = 'best' only: a cube keeps a seed only "
                                           "where at least this share of its candidates pass the "
                                           "line test (0: one is enough)", lo=0.0, hi=1.0)
+    seed_hair_share: float = _p(1.0, "1", "a seed is hair where at least this share of the "
+                                          "views that see it label it hair, in frame 0 and "
+                                          "every other frame (0.5 until the seventh stop of "
+                                          "2026-12-21; 1 keeps sparse hair's strands over skin "
+                                          "from seeding: 4% of its best seeds pass, 72-84% "
+                                          "elsewhere)", gt=0.0, hi=1.0)
+    seed_hair_reach: float = _p(0.0, "m", "the seed's hair-label test reads each view's hair "
+                                           "grown by this (as growth.hair_stop_reach does a "
+                                           "tip's; 0, the default: the labels as keyed; "
+                                           "2 mm until the seventh stop of 2026-12-21)", lo=0.0)
     seed_pixel: float = _p(1.5e-3, "m", "a view counts for a seed (the two that see it, the "
                                         "label and line tests) only where one of its pixels "
                                         "spans at most this at the seed. A cautious stand-in: "

@@ -3,12 +3,13 @@ not in the paper: docs/DECISIONS.md, "Seeds on seen hair").
 
 The paper grows every hair from the scalp. Where the cameras see hair that no root's hair
 reaches (a ponytail's tail past the tie the rig cannot see into, hair hanging behind what
-hides it), nothing is reconstructed. A seed is a point just inside the hull's surface,
-at least growth.seed_cover from every hair grown from a root, that two cameras see, label
-hair, and whose observed line (Eq. 1-2) every camera that sees it agrees with to
-growth.seed_consistency: a point of the visual hull that is not hair gets lines from
-different strands, which do not agree. Each cube of growth.seed_spacing keeps one
-(growth.seed_pick: its first candidate, or the one whose views agree best). Each seed
+hides it), nothing is reconstructed. A seed is a point inside the hull's surface
+(to growth.seed_depth), at least growth.seed_cover from every hair grown from a root, that
+two cameras see, that every view seeing it labels hair (growth.seed_hair_share), and whose
+observed line (Eq. 1-2) every camera that sees it agrees with to growth.seed_consistency:
+a point of the visual hull that is not hair gets lines from different strands, which do
+not agree. Each cube of growth.seed_spacing keeps one (growth.seed_pick: the one whose
+views agree best, or its first candidate). Each seed
 grows two half-hairs with the same step and stop rules as a root's, one along its line and
 one against it, joined into one hair that starts at the end nearer the scalp.
 """
@@ -24,7 +25,6 @@ from .volume import Volume, pixel_metres
 SEED_NEAR = 0.5e-3            # (m) a seed lies at least this deep inside the hull (the far
                               # edge of its band is growth.seed_depth)
 SEED_STEP = 1e-3              # (m) the line's 2D direction is read over this much of it
-SEED_HAIR_SHARE = 0.5         # a seed is hair where at least this share of its views say so
 SEED_VIEWS = 2                # views that see a seed in frame 0 (a line needs two)
 
 
@@ -127,17 +127,17 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     """Seed points [n, 3] and their observed lines [n, 3] (frame 0): see the module.
 
     kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); labels: [C, F, H, W]
-    with hair grown by growth.hair_stop_reach, as the hair-label test reads them."""
+    with hair grown by growth.seed_hair_reach, as the hair-label test reads them."""
     cfg = config.growth
     F, C = volume.occupancy.shape[0], theta.shape[1]
     pts = candidates(volume, cfg)
     pts = pts[~covered(pts, kept, cfg.seed_cover)]
     seen0 = views(volume, pts, 0, C, cfg)
     ok = (seen0.sum(axis=1) >= SEED_VIEWS) & \
-        (hair_share(volume, labels, pts, 0, seen0) >= SEED_HAIR_SHARE)
+        (hair_share(volume, labels, pts, 0, seen0) >= cfg.seed_hair_share)
     for k in range(1, F):
         ok[ok] = hair_share(volume, labels, pts[ok], k,
-                            views(volume, pts[ok], k, C, cfg)) >= SEED_HAIR_SHARE
+                            views(volume, pts[ok], k, C, cfg)) >= cfg.seed_hair_share
     pts, seen0 = pts[ok], seen0[ok]
     if cfg.seed_pick == "first":
         keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
@@ -207,7 +207,7 @@ def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
         return pos, count, stop
     grown = past_count_nan(pos[:, :1], np.where(count >= 2, count, 0))   # frame 0's hairs
     machinery = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
-    lab = hair_reach(labels, reach_pixels(volume, cfg.hair_stop_reach))
+    lab = hair_reach(labels, reach_pixels(volume, cfg.seed_hair_reach))
     pts, lines = find_seeds(volume, lab, theta, machinery[0], grown.reshape(-1, 3), config)
     log(f"seeds: {len(pts)} on seen hair no root's hair reached")
     if len(pts) == 0:

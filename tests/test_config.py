@@ -36,9 +36,10 @@ def test_paper_defaults():
     assert c.growth.hair_stop_window == 1.6e-3   # two failed votes in a row (DECISIONS)
     assert c.growth.seed_spacing == 0.004   # seeds on seen hair (DECISIONS)
     assert c.growth.seed_pixel == 1.5e-3     # ... only from views that resolve them
-    # ... drawn 0.5-3 mm inside the hull, a cube's first candidate (the best of each cube,
-    # 0.5-9 mm deep, measured and not adopted: DECISIONS, "The seed a cell keeps")
-    assert (c.growth.seed_depth, c.growth.seed_pick, c.growth.seed_cell_share) == (3e-3, "first", 0.0)
+    # ... drawn 0.5-9 mm inside the hull, the best of each cube, hair in every view that
+    # sees it on the labels as keyed (DECISIONS, "The best seed of a cube")
+    assert (c.growth.seed_depth, c.growth.seed_pick, c.growth.seed_cell_share) == (9e-3, "best", 0.0)
+    assert (c.growth.seed_hair_share, c.growth.seed_hair_reach) == (1.0, 0.0)
     # a whole head's scalp region (docs/DECISIONS.md "Roots behind and beside the face"):
     # 100° from up beside the face, 120° behind it; no roots within 20° of the face
     r = c.roots

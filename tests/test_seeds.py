@@ -182,3 +182,27 @@ def test_merged_ranges_get_the_seeded_hairs_one_run_grows(seeded, tmp_path):
     assert np.array_equal(g.count, g1.count) and np.array_equal(g.stop, g1.stop)
     assert g.positions.shape == g1.positions.shape
     assert np.array_equal(g.positions, g1.positions, equal_nan=True)
+
+
+def test_a_seed_is_hair_in_every_view_that_sees_it(seeded):
+    """growth.seed_hair_share = 1 on the labels as keyed (growth.seed_hair_reach = 0): a view
+    that labels a point skin rules it out as a seed; at share 0.5 the other views outvote it."""
+    from hairocl.seeds import find_seeds
+    from hairocl.strands import growth_machinery
+    cap, ((p, g0, _), _) = seeded
+    base = ["growth.seed_spacing=0.012", "growth.seed_pixel=0"]
+    cfg = hairocl.Config().with_overrides(base)
+    assert (cfg.growth.seed_hair_share, cfg.growth.seed_hair_reach) == (1.0, 0.0)
+    observer = growth_machinery(p.volume, p.theta, p.confidence, cfg, DEVICE)[0]
+    kept = np.full((1, 3), np.nan)                     # no root's hair: every candidate is open
+    pts, _ = find_seeds(p.volume, p.labels, p.theta, observer, kept, cfg)
+    assert len(pts) > 0
+    seen0 = views(p.volume, pts, 0, p.theta.shape[1], cfg.growth)
+    j = int(np.argmax(seen0.sum(axis=0)))               # the view that sees the most seeds
+    skin = p.labels.copy()
+    skin[j][skin[j] == 2] = 1                          # that view keys no hair at all
+    pts2, _ = find_seeds(p.volume, skin, p.theta, observer, kept, cfg)
+    assert not views(p.volume, pts2, 0, p.theta.shape[1], cfg.growth)[:, j].any()
+    half = hairocl.Config().with_overrides(base + ["growth.seed_hair_share=0.5"])
+    pts3, _ = find_seeds(p.volume, skin, p.theta, observer, kept, half)
+    assert views(p.volume, pts3, 0, p.theta.shape[1], half.growth)[:, j].any()
