@@ -388,7 +388,7 @@ class GrowthConfig:
     seed_depth: float = _p(9e-3, "m", "a seed lies 0.5 mm to this deep inside the hull in every "
                                       "frame (the seen hair lies 4-28 mm in on one-sided rigs; "
                                       "3 mm until the seventh stop of 2026-12-21: docs/"
-                                      "DECISIONS.md, 'The best seed of a cube')", gt=0.5e-3)
+                                      "DECISIONS.md, 'Seeds on seen hair')", gt=0.5e-3)
     seed_pick: str = _p("best", "-", "which candidate a cube of seed_spacing keeps: 'best' "
                                      "(default) the one whose views agree best of those that "
                                      "pass the line test; 'first' (until the seventh stop of "

@@ -37,7 +37,7 @@ def test_paper_defaults():
     assert c.growth.seed_spacing == 0.004   # seeds on seen hair (DECISIONS)
     assert c.growth.seed_pixel == 1.5e-3     # ... only from views that resolve them
     # ... drawn 0.5-9 mm inside the hull, the best of each cube, hair in every view that
-    # sees it on the labels as keyed (DECISIONS, "The best seed of a cube")
+    # sees it on the labels as keyed (DECISIONS, "Seeds on seen hair")
     assert (c.growth.seed_depth, c.growth.seed_pick, c.growth.seed_cell_share) == (9e-3, "best", 0.0)
     assert (c.growth.seed_hair_share, c.growth.seed_hair_reach) == (1.0, 0.0)
     # a whole head's scalp region (docs/DECISIONS.md "Roots behind and beside the face"):

@@ -189,7 +189,7 @@ def test_a_seed_is_hair_in_every_view_that_sees_it(seeded):
     that labels a point skin rules it out as a seed; at share 0.5 the other views outvote it."""
     from hairocl.seeds import find_seeds
     from hairocl.strands import growth_machinery
-    cap, ((p, g0, _), _) = seeded
+    _, ((p, _, _), _) = seeded
     base = ["growth.seed_spacing=0.012", "growth.seed_pixel=0"]
     cfg = hairocl.Config().with_overrides(base)
     assert (cfg.growth.seed_hair_share, cfg.growth.seed_hair_reach) == (1.0, 0.0)
