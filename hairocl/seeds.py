@@ -152,11 +152,11 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     ok = (used >= SEED_VIEWS).all(axis=1)
     pts, o, seen0 = pts[ok], o[ok], seen0[ok]
     worst = line_disagreement(volume, theta, pts, o, 0, seen0)
-    keep = np.flatnonzero(worst <= cfg.seed_consistency)
+    ok = worst <= cfg.seed_consistency
+    if cfg.seed_pick == "best" and cfg.seed_cell_share > 0:
+        ok &= cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing) >= cfg.seed_cell_share
+    keep = np.flatnonzero(ok)
     if cfg.seed_pick == "best":
-        ok = worst <= cfg.seed_consistency
-        keep = np.flatnonzero(ok & (cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing)
-                                    >= cfg.seed_cell_share))
         keep = keep[one_per_cell(pts[keep], volume.grid.origin, cfg.seed_spacing, worst[keep])]
     return pts[keep], o[keep]
 
