@@ -331,15 +331,19 @@ class GrowthConfig:
                                           "docs/DECISIONS.md \"The hair-label vote\"); 1.01 turns it "
                                           "off (the paper)", lo=0.0, hi=2.0)
     unobserved_length: float = _p(10e-3, "m", "the window of the unobserved-stop rule", gt=0.0)
-    unobserved_deep_length: float = _p(30e-3, "m", "the unobserved-stop window of a tip deeper "
-                                                  "than unobserved_deep_depth inside the hull "
-                                                  "in every frame: hair in front hides what "
-                                                  "runs inside the layer, and it comes back "
-                                                  "into view (fibermesh's standing hair, a "
-                                                  "ponytail's tie); 0: unobserved_length "
-                                                  "everywhere (not in the paper; docs/"
-                                                  "DECISIONS.md, 'Hair the cameras lose "
-                                                  "inside the layer')", lo=0.0)
+    unobserved_deep_length: float = _p(0.2, "m", "the unobserved-stop window of a tip deeper "
+                                                "than unobserved_deep_depth inside the hull "
+                                                "in every frame: hair in front hides what "
+                                                "runs inside the layer, and it comes back "
+                                                "into view (fibermesh's standing hair, a "
+                                                "ponytail's tie, a crest centimetres deep); "
+                                                "what is not seen again is cut back by "
+                                                "unobserved_cut. 0: unobserved_length "
+                                                "everywhere (not in the paper; docs/"
+                                                "DECISIONS.md, 'Hair the cameras lose "
+                                                "inside the layer'; 30 mm until the first "
+                                                "stop of 2026-12-22, 'A deep layer hides "
+                                                "hair for longer')", lo=0.0)
     unobserved_deep_depth: float = _p(3e-3, "m", "the depth inside the hull past which "
                                                  "unobserved_deep_length applies", lo=0.0)
     unobserved_cut: float = _p(0.5, "1", "a hair the unobserved stop ends is cut back to the "

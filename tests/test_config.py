@@ -64,11 +64,13 @@ def test_paper_defaults():
     # E_B^H's lift shrinks over roots whose hull is under 20 mm deep (docs/DECISIONS.md,
     # "How far a hair rises: the lift follows the layer"); 0 gives b2 at every root
     assert c.growth.lift_depth == pytest.approx(20e-3)
-    # a tip over 3 mm inside the hull looks back 30 mm before the unobserved stop, and a hair
-    # that stop ends is cut back to its last point seen in half the frames (docs/DECISIONS.md,
-    # "Hair the cameras lose inside the layer"); 0 and 0: the 10 mm window everywhere, uncut
+    # a tip over 3 mm inside the hull looks back 200 mm before the unobserved stop (30 mm
+    # until the first stop of 2026-12-22: docs/DECISIONS.md, "A deep layer hides hair for
+    # longer"), and a hair that stop ends is cut back to its last point seen in half the
+    # frames (docs/DECISIONS.md, "Hair the cameras lose inside the layer"); 0 and 0: the
+    # 10 mm window everywhere, uncut
     g = c.growth
-    assert (g.unobserved_deep_length, g.unobserved_deep_depth) == pytest.approx((30e-3, 3e-3))
+    assert (g.unobserved_deep_length, g.unobserved_deep_depth) == pytest.approx((0.2, 3e-3))
     assert g.unobserved_cut == pytest.approx(0.5)
 
 
