@@ -499,9 +499,22 @@ def unobserved_share(missing: np.ndarray, l: int, k: np.ndarray) -> np.ndarray:
     k = np.minimum(np.asarray(k), ring)
     if np.all(k == ring):
         return missing.mean(axis=1)
-    newest_first = missing[:, (l - np.arange(ring)) % ring]
-    sums = np.cumsum(newest_first, axis=1, dtype=np.float64)
-    return sums[np.arange(len(k)), k - 1] / k
+    # a hair looking back over the whole ring sums it in any order, the others only their
+    # newest max(k) entries: a 200 mm deep window's ring is 250 segments, and a cumulative
+    # sum over all of it for every hair took 90-150 ms a segment at 10,000 hairs. The sums
+    # are exact in float64 (shares of frames, float32, a few hundred of them), so the order
+    # changes nothing
+    out = np.empty(len(k))
+    full = k == ring
+    if full.any():
+        out[full] = missing[full].sum(axis=1, dtype=np.float64) / ring
+    part = np.flatnonzero(~full)
+    if len(part):
+        kp = k[part]
+        newest_first = missing[part[:, None], (l - np.arange(int(kp.max()))) % ring]
+        sums = np.cumsum(newest_first, axis=1, dtype=np.float64)
+        out[part] = sums[np.arange(len(kp)), kp - 1] / kp
+    return out
 
 
 def trim_tips(count: np.ndarray, stop: np.ndarray, cfg: NoiseConfig, ls: float) -> np.ndarray:

@@ -319,6 +319,14 @@ def test_unobserved_share_is_the_mean_of_each_hairs_last_k_segments():
         want = [np.mean([missing[i, (l - j) % ring] for j in range(k[i])]) for i in range(40)]
         assert np.allclose(unobserved_share(missing, l, k), want, rtol=0, atol=1e-6)
     assert np.allclose(unobserved_share(missing, 5, np.full(40, ring)), missing.mean(axis=1))
+    # shares of frames (j/F, float32) sum exactly in float64 in any order: hairs that look
+    # back over the whole ring and those that look back less give the cumulative sum's value
+    shares = (rng.integers(0, 4, (40, ring)) / 3).astype(np.float32)
+    k = rng.integers(1, ring + 1, 40)
+    k[:5] = ring
+    newest = shares[:, (23 - np.arange(ring)) % ring]
+    want = np.cumsum(newest, axis=1, dtype=np.float64)[np.arange(40), k - 1] / k
+    assert np.array_equal(unobserved_share(shares, 23, k), want)
 
 
 def test_hair_reach_grows_hair_labels_by_each_views_radius():
