@@ -75,7 +75,7 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     unobserved window inside the hull (first stop of 2026-12-22): P 0.657, R 0.898, F1
     0.759 (0.7588 -> 0.7587), length 1.11, jitter 0.47 mm; it trades precision for recall
     here as the tangent prior did, with F1 unchanged, and took ratboy from 0.02-0.03 to
-    0.18-0.19 and the ponytail up 0.03-0.04. So, as then, the precision floor moved down
+    0.18-0.20 and the ponytail up 0.03-0.04. So, as then, the precision floor moved down
     (0.66 -> 0.65) and the recall floor up (0.80 -> 0.85); F1's stays (docs/DECISIONS.md,
     "A deep layer hides hair for longer")."""
     cap = hairocl.load_capture(small_capture_dir)
