@@ -377,9 +377,9 @@ class GrowthConfig:
                                         "root's hair reached, at most one per cube of this side "
                                         "(hairocl.seeds; not in the paper; 0: off, the paper's "
                                         "roots only). Over the quick set and six further "
-                                        "grooms, 28 runs, keyed and given: mean F1 +0.022, "
-                                        "fibermesh +0.10 to +0.13, a ponytail +0.05 to +0.06, "
-                                        "long, dense and sparse hair -0.004 to -0.010; docs/"
+                                        "grooms, 28 runs: mean F1 +0.022 when seeds came "
+                                        "(fourth stop of 2026-12-21, first pick), +0.015 more "
+                                        "from seed_pick 'best' (seventh stop); docs/"
                                         "DECISIONS.md, 'Seeds on seen hair'", lo=0.0)
     seed_cover: float = _p(4e-3, "m", "a seed lies at least this far from every hair grown "
                                       "from a root (before noise removal)", gt=0.0)

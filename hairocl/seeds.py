@@ -133,11 +133,10 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     pts = candidates(volume, cfg)
     pts = pts[~covered(pts, kept, cfg.seed_cover)]
     seen0 = views(volume, pts, 0, C, cfg)
-    ok = (seen0.sum(axis=1) >= SEED_VIEWS) & \
-        (hair_share(volume, labels, pts, 0, seen0) >= cfg.seed_hair_share)
-    for k in range(1, F):
-        ok[ok] = hair_share(volume, labels, pts[ok], k,
-                            views(volume, pts[ok], k, C, cfg)) >= cfg.seed_hair_share
+    ok = seen0.sum(axis=1) >= SEED_VIEWS
+    for k in range(F):
+        seen = seen0[ok] if k == 0 else views(volume, pts[ok], k, C, cfg)
+        ok[ok] = hair_share(volume, labels, pts[ok], k, seen) >= cfg.seed_hair_share
     pts, seen0 = pts[ok], seen0[ok]
     if cfg.seed_pick == "first":
         keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
