@@ -73,6 +73,11 @@ def devices(check: bool) -> None:
                 line += f"  probe FAILED: {str(exc).splitlines()[0]}"
         click.echo(line)
     click.echo(f"default: {default_name}  (choose with --device INDEX|NAME or PYOPENCL_CTX)")
+    from .pocl_cpu import prepare
+    cpu = prepare()
+    if cpu:
+        click.echo(f"PoCL builds for {cpu}: its LLVM does not know this CPU "
+                   f"(hairocl.pocl_cpu; HAIROCL_POCL_CPU=off to use the bundled PoCL as is)")
 
 
 @main.command()

@@ -19,6 +19,8 @@ from typing import Mapping
 import numpy as np
 import pyopencl as cl
 
+from . import pocl_cpu
+
 HEADER = "common.h"
 BUILD_STD = "-cl-std=CL1.2"
 
@@ -106,10 +108,23 @@ class DeviceInfo:
                 f"{self.max_clock_mhz} MHz, {self.version}")
 
 
+def _platforms() -> list[cl.Platform]:
+    """OpenCL's platforms, each once: a loader that reads one library from two vendor
+    files (hairocl.pocl_cpu's copy beside pyopencl's own) lists its platform twice."""
+    pocl_cpu.prepare()
+    seen: set[int] = set()
+    out = []
+    for p in cl.get_platforms():
+        if p.int_ptr not in seen:
+            seen.add(p.int_ptr)
+            out.append(p)
+    return out
+
+
 def _all_devices() -> list[cl.Device]:
     devices: list[cl.Device] = []
     try:
-        platforms = cl.get_platforms()
+        platforms = _platforms()
     except cl.Error:
         return devices
     for p in platforms:
@@ -160,7 +175,7 @@ def _match(devices: list[cl.Device], choice: str, what: str) -> cl.Device:
 def _from_pyopencl_ctx(value: str) -> cl.Device:
     """PYOPENCL_CTX as pyopencl reads it: 'platform[:device]', each an index or a substring."""
     plat_s, _, dev_s = value.partition(":")
-    platforms = cl.get_platforms()
+    platforms = _platforms()
     if plat_s.strip() == "":
         plat = platforms[0]
     elif plat_s.strip().isdigit():
