@@ -145,6 +145,15 @@ def prepare() -> str | None:
     if _done:
         return _used
     _done = True
+    try:
+        return _prepare()
+    except (OSError, ValueError, subprocess.SubprocessError) as exc:
+        print(f"hairocl: left PoCL as installed ({type(exc).__name__}: {exc}); "
+              f"{ENV}=off silences this", file=sys.stderr)
+        return None
+
+
+def _prepare() -> str | None:
     choice = os.environ.get(ENV, "").strip()
     if choice.lower() == "off" or os.environ.get("OCL_ICD_FILENAMES"):
         return None

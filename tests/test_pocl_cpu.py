@@ -92,3 +92,20 @@ def test_a_child_process_builds_on_pocl_with_the_environment_it_inherits(tmp_pat
                        text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert float(r.stdout.split()[-1]) < 1e-5
+
+
+def test_an_unwritable_cache_leaves_pocl_as_installed(tmp_path, monkeypatch, capsys):
+    """A cache it cannot write is said once and changes nothing: the device layer goes on
+    with PoCL as installed instead of failing every run."""
+    blocker = tmp_path / "cache"
+    blocker.write_text("a file where the cache folder would go")
+    monkeypatch.setattr(pocl_cpu, "_cache_root", lambda: blocker / "hairocl" / "pocl-cpu")
+    monkeypatch.setattr(pocl_cpu, "_done", False)
+    monkeypatch.setattr(pocl_cpu, "_probe", lambda env: "error: unknown target CPU 'generic'")
+    monkeypatch.delenv("OCL_ICD_VENDORS", raising=False)
+    monkeypatch.delenv(pocl_cpu.ENV, raising=False)
+    if pocl_cpu._bundled_pocl() is None:
+        pytest.skip("this pyopencl bundles no PoCL")
+    assert pocl_cpu.prepare() is None
+    assert "left PoCL as installed" in capsys.readouterr().err
+    assert "OCL_ICD_VENDORS" not in os.environ
