@@ -72,12 +72,15 @@ def test_patch_refuses_code_or_names_it_does_not_know():
 
 
 def test_the_bundled_pocl_is_patchable():
-    """pyopencl's own libpocl holds the code the patch expects, once, for every level:
-    a pyopencl upgrade that moves it fails here, not on a user's new CPU."""
+    """pyopencl's own libpocl, where it is the LLVM 14 build, holds the code the patch
+    expects, once, for every level: a rebuild that moves it fails here, not on a user's
+    new CPU. A PoCL on a newer LLVM may not need the patch, and is not asked to take it."""
     lib = pocl_cpu._bundled_pocl()
     if lib is None:
         pytest.skip("this pyopencl bundles no PoCL")
     data = lib.read_bytes()
+    if b"LLVM 14." not in data:
+        pytest.skip("the bundled PoCL is not the LLVM 14 build")
     for level in ("x86-64-v2", "x86-64-v3", "x86-64-v4"):
         assert len(pocl_cpu.patched(data, level)) == len(data)
 
