@@ -30,7 +30,8 @@ from pathlib import Path
 
 ERROR = "unknown target CPU"
 ENV = "HAIROCL_POCL_CPU"
-_done = False
+_done = False                  # prepare() has run in this process
+_used: str | None = None       # the CPU name it gave PoCL, if it did
 
 # pocl_get_llvm_cpu_name of the bundled build: call getHostCPUName; if it returned an
 # empty name, fall back to a 7-byte literal. The patch empties the name and points the
@@ -124,17 +125,26 @@ def _probe(env: dict[str, str]) -> str:
     return "" if r.returncode == 0 else (r.stdout + r.stderr)
 
 
-def _vendor_dir(root: Path, lib: Path) -> None:
-    """A vendors folder: every .icd the loader would read but PoCL's, and ours."""
-    vend = root / "vendors"
-    vend.mkdir(parents=True)
+def _vendor_dir(root: Path, copy: Path) -> Path:
+    """root's vendors folder for the vendor files the loader would read now: every .icd
+    but PoCL's, and the copy's. One folder per set of files, so a driver installed after
+    the copy was written is listed."""
     src = Path(os.environ.get("OCL_ICD_VENDORS") or "/etc/OpenCL/vendors")
+    icds = {}
     if src.is_dir():
         for icd in sorted(src.glob("*.icd")):
             text = icd.read_text(errors="replace")
             if "pocl" not in text.lower():
-                (vend / icd.name).write_text(text)
-    (vend / "pocl-hairocl.icd").write_text(f"{lib}\n")
+                icds[icd.name] = text
+    icds["pocl-hairocl.icd"] = f"{copy}\n"
+    tag = hashlib.sha256(repr(sorted(icds.items())).encode()).hexdigest()[:12]
+    vend = root / f"vendors-{tag}"
+    if not vend.exists():
+        def fill(tmp: Path) -> None:
+            for name, text in icds.items():
+                (tmp / name).write_text(text)
+        _publish(vend, fill)
+    return vend
 
 
 def prepare() -> str | None:
@@ -154,20 +164,22 @@ def prepare() -> str | None:
 
 
 def _prepare() -> str | None:
+    global _used
     choice = os.environ.get(ENV, "").strip()
     if choice.lower() == "off" or os.environ.get("OCL_ICD_FILENAMES"):
         return None
     vendors = os.environ.get("OCL_ICD_VENDORS", "")
     if vendors.startswith(str(_cache_root())):       # set by a parent process
-        cpu = (Path(vendors).parent / "patched")
-        return _use(Path(vendors).parent, cpu.read_text().strip()) if cpu.exists() else None
+        mark = Path(vendors).parent / "patched"
+        if mark.exists():
+            _used = mark.read_text().strip()
+        return _used
     lib = _bundled_pocl()
     if lib is None or not sys.platform.startswith("linux"):
         return None
     st = lib.stat()
     cpu = choice or host_level(_cpu_flags())
-    key = hashlib.sha256(f"{lib}|{st.st_size}|{st.st_mtime_ns}|{cpu}|"
-                         f"{os.environ.get('OCL_ICD_VENDORS', '')}".encode()).hexdigest()[:16]
+    key = hashlib.sha256(f"{lib}|{st.st_size}|{st.st_mtime_ns}|{cpu}".encode()).hexdigest()[:16]
     root = _cache_root() / key
     if (root / "ok").exists():
         return None
@@ -176,20 +188,17 @@ def _prepare() -> str | None:
         if ERROR not in err:
             _publish(root, lambda tmp: (tmp / "ok").write_text("the bundled PoCL builds\n"))
             return None
-        _publish(root, lambda tmp: _write_copy(tmp, root, lib, cpu))
+        _publish(root, lambda tmp: _write_copy(tmp, lib, cpu))
         print(f"hairocl: PoCL's LLVM does not know this CPU; wrote a copy that builds for "
               f"{cpu} ({root}; docs/DECISIONS.md, 'PoCL on new CPUs')", file=sys.stderr)
-    return _use(root, cpu)
-
-
-_used: str | None = None
-
-
-def _use(root: Path, cpu: str) -> str:
-    global _used
-    os.environ["OCL_ICD_VENDORS"] = str(root / "vendors")
     _used = cpu
+    os.environ["OCL_ICD_VENDORS"] = str(_vendor_dir(root, _copy_path(root, lib)))
     return cpu
+
+
+def _copy_path(root: Path, lib: Path) -> Path:
+    """Where root holds the patched copy of lib: as in the wheel, under pyopencl/.libs."""
+    return root / "pyopencl" / ".libs" / lib.name
 
 
 def _publish(root: Path, fill) -> None:
@@ -207,16 +216,13 @@ def _publish(root: Path, fill) -> None:
         shutil.rmtree(tmp, ignore_errors=True)   # another process published it first
 
 
-def _write_copy(tmp: Path, root: Path, lib: Path, cpu: str) -> None:
+def _write_copy(tmp: Path, lib: Path, cpu: str) -> None:
     """The patched library laid out as in the wheel (PoCL finds its kernel library at
-    ../../pocl_binary_distribution from its own folder), its vendors folder, a mark.
-    Paths written into files name root, where tmp will be renamed to."""
-    libs = tmp / "pyopencl" / ".libs"
-    libs.mkdir(parents=True)
+    ../../pocl_binary_distribution from its own folder) and a mark naming the CPU."""
+    out = _copy_path(tmp, lib)
+    out.parent.mkdir(parents=True)
     (tmp / "pocl_binary_distribution").symlink_to(
         lib.parent.parent.parent / "pocl_binary_distribution", target_is_directory=True)
-    out = libs / lib.name
     out.write_bytes(patched(lib.read_bytes(), cpu))
     out.chmod(0o755)
-    _vendor_dir(tmp, root / "pyopencl" / ".libs" / lib.name)
     (tmp / "patched").write_text(f"{cpu}\n")

@@ -112,3 +112,22 @@ def test_an_unwritable_cache_leaves_pocl_as_installed(tmp_path, monkeypatch, cap
     assert pocl_cpu.prepare() is None
     assert "left PoCL as installed" in capsys.readouterr().err
     assert "OCL_ICD_VENDORS" not in os.environ
+
+
+def test_the_vendor_folder_follows_the_drivers_installed_now(tmp_path, monkeypatch):
+    """Every vendor file but PoCL's is kept beside the copy, and a driver installed after
+    the copy was written gets a folder that lists it."""
+    src = tmp_path / "vendors"
+    src.mkdir()
+    (src / "pocl.icd").write_text("libpocl.so.2\n")
+    (src / "nvidia.icd").write_text("libnvidia-opencl.so.1\n")
+    monkeypatch.setenv("OCL_ICD_VENDORS", str(src))
+    root = tmp_path / "root"
+    copy = root / "pyopencl" / ".libs" / "libpocl-x.so"
+    first = pocl_cpu._vendor_dir(root, copy)
+    assert sorted(p.name for p in first.iterdir()) == ["nvidia.icd", "pocl-hairocl.icd"]
+    assert (first / "pocl-hairocl.icd").read_text() == f"{copy}\n"
+    assert pocl_cpu._vendor_dir(root, copy) == first
+    (src / "intel.icd").write_text("libintelocl.so\n")
+    second = pocl_cpu._vendor_dir(root, copy)
+    assert second != first and (second / "intel.icd").exists()
