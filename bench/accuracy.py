@@ -265,6 +265,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cameras", type=int, help="the rig's camera count (default: the set's)")
     ap.add_argument("--size", help="the rig's image size WxH (default: the set's, 640x480): "
                                    "the same scene at a coarser or finer pixel")
+    ap.add_argument("--frames", type=int, help="frames per capture (default: the set's; the "
+                                               "noise measure E_N needs at least 3)")
     ap.add_argument("--set-param", dest="overrides", action="append", default=[],
                     help="section.key=value for every run (an ablation row), repeatable")
     ap.add_argument("--reuse", action="store_true",
@@ -273,6 +275,11 @@ def main(argv=None) -> int:
     ap.add_argument("--device")
     a = ap.parse_args(argv)
     s = SETS[a.set_name] if a.cameras is None else {**SETS[a.set_name], "cameras": a.cameras}
+    if a.frames is not None:
+        if a.frames < 1:
+            print(f"--frames: {a.frames} is not a positive frame count", file=sys.stderr)
+            return 2
+        s = {**s, "frames": a.frames}
     if a.size:
         try:
             w, h = (int(v) for v in a.size.lower().split("x"))

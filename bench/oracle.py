@@ -15,7 +15,8 @@ Rows (frame 0 scored as `hairocl evaluate` scores it, at 3 mm and 30 deg):
   the nearest true hair (that frame's, within ``REACH``; empty farther off): what growth,
   its energy and its stop rules make of a perfect observation inside the volume.
 Masks are the capture's own: a capture with masks given measures growth with perfect
-keying, one without, growth after our keying. The volume is always ours (the hull carved
+keying, one without, growth after our keying (scored, as the accuracy benchmark scores it,
+on the true masks it keeps in groundtruth/masks/). The volume is always ours (the hull carved
 from those masks), so what ``both`` still misses is the volume's and growth's.
 ``--stages RUN`` reads the maps and the volume from RUN/stages (a result folder made with
 ``run.keep_stages`` from this capture at these parameters; not checked) instead of
@@ -147,6 +148,9 @@ def oracle(capture_path: Path, rows=ROWS, stages: Path | None = None,
     capture = hairocl.load_capture(capture_path)
     if capture.groundtruth() is None:
         raise ValueError(f"{capture_path}: no groundtruth/strands.npz to score against")
+    truth = capture               # scored on the true masks: a keying capture keeps them apart
+    if (Path(capture_path) / "groundtruth" / "masks").is_dir():
+        truth = hairocl.load_capture(hairocl.synth.with_true_masks(capture_path))
     config = Config().with_overrides(list(overrides or []))
     pipe = Pipeline(capture, config, device, progress=progress)
     if stages is not None:
@@ -168,9 +172,9 @@ def oracle(capture_path: Path, rows=ROWS, stages: Path | None = None,
                 r = find_roots(capture, volume, labels, config, pipe.rt,
                                maps=(true_theta[:1], conf[:1]))
         if row in ("roots", "both", "observation"):
-            r = true_roots(capture, len(ours))
+            r = true_roots(truth, len(ours))
         observer = TrueObserver(capture) if row == "observation" else None
-        out["rows"][row] = measure_row(pipe, capture, labels, th, conf, volume, r, observer)
+        out["rows"][row] = measure_row(pipe, truth, labels, th, conf, volume, r, observer)
         if progress:
             print(f"{capture.name} {row}: F1 {out['rows'][row]['f1' + KEY]:.3f}",
                   file=sys.stderr, flush=True)

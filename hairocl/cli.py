@@ -225,7 +225,7 @@ def reconstruct(capture: Path, out: Path, config_path, overrides, device, force)
     except OSError as exc:
         _fail(_os_message(exc, out))
     rep = strands.report
-    click.echo(f"{rep['hairs_kept']} hairs ({rep['hairs_removed_noise']} removed as noisy) over "
+    click.echo(f"{rep['hairs_kept']} hairs ({_noise_note(rep)}) over "
                f"{cap.n_frames} frames in {time.perf_counter() - t0:.1f} s -> {out}")
     reasons = sorted(rep.get("stop_reasons", {}).items(), key=lambda kv: -kv[1])
     total = sum(c for _, c in reasons)
@@ -235,6 +235,18 @@ def reconstruct(capture: Path, out: Path, config_path, overrides, device, force)
             + f"; stubs under 1 cm: {100 * rep.get('stub_share', 0):.0f}% of kept hairs")
     if (out / "previews").is_dir():
         click.echo(f"previews: {out / 'previews'}")
+
+
+def _noise_note(rep: dict) -> str:
+    """How many hairs noise removal took, or, where it was off, the threshold the paper's
+    rule would apply (for `hairocl export --max-noise`)."""
+    if rep.get("noise_threshold") is not None:
+        return f"{rep['hairs_removed_noise']} removed as noisy"
+    auto = rep.get("noise_threshold_auto")
+    if auto is None:
+        return "none removed as noisy"
+    k = rep.get("config", {}).get("noise", {}).get("mad_k", 3.0)
+    return f"none removed as noisy; export --max-noise {auto:.3g} would apply median + {k:g} MAD"
 
 
 def _os_message(exc: OSError, where: Path) -> str:

@@ -435,6 +435,14 @@ class GrowthConfig:
 class NoiseConfig:
     """Grown hairs' clean-up: the tips the stop rules ran past, then noisy-hair removal (Eq. 10)."""
 
+    remove: bool = _p(False, "flag", "remove the hairs whose E_N is over the threshold (the "
+                                     "paper's noisy-hair removal). Off by default: on 13 "
+                                     "captures filmed for 4 frames median + 3 MAD lost F1 on "
+                                     "11 (up to 0.24), taking the hairs on the layer the "
+                                     "cameras see (docs/DECISIONS.md, 'Noise removal off by "
+                                     "default'). E_N stays per hair in the result, and "
+                                     "`hairocl export --max-noise` applies a threshold "
+                                     "afterwards; a threshold >= 0 removes whatever this says")
     threshold: float = _p(-1.0, "1/m", "E_N threshold; negative means median + mad_k x MAD")
     mad_k: float = _p(3.0, "1", "multiplier of the median absolute deviation", lo=0.0)
     min_length: float = _p(10e-3, "m", "median and MAD are taken over hairs at least this long: "

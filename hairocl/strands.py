@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -585,12 +585,27 @@ def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = Non
     as trim_tips leaves them, where tips are trimmed: the points past them become NaN)."""
     cfg = config or Config()
     noise = noise_measure(positions, count, cfg.growth.segment_length)
-    thr = noise_threshold(noise, cfg.noise, (count - 1) * cfg.growth.segment_length)
-    keep = (noise <= thr) & (count >= 2)
-    idx = np.nonzero(keep)[0]
+    auto = noise_threshold(noise, replace(cfg.noise, threshold=-1.0),
+                           (count - 1) * cfg.growth.segment_length)
+    applied = (cfg.noise.threshold if cfg.noise.threshold >= 0
+               else auto if removes_noise(cfg.noise) else float("inf"))
+    noisy = (noise > applied) & (count >= 2)
+    idx = np.nonzero((count >= 2) & ~noisy)[0]
     P = int(count[idx].max()) if len(idx) else 1
     return Strands(past_count_nan(positions[idx, :, :P], count[idx]), count[idx], noise[idx].astype(np.float32),
-                   idx.astype(np.int32), {"noise_threshold": thr, "hairs_grown": int(len(count)),
+                   idx.astype(np.int32), {"noise_threshold": _finite(applied),
+                                          "noise_threshold_auto": _finite(auto),
+                                          "hairs_grown": int(len(count)),
                                           "hairs_kept": int(len(idx)),
-                                          "hairs_removed_noise": int(np.sum((noise > thr) & (count >= 2))),
+                                          "hairs_removed_noise": int(noisy.sum()),
                                           "hairs_too_short": int(np.sum(count < 2))})
+
+
+def removes_noise(cfg: NoiseConfig) -> bool:
+    """Whether noisy hairs are removed: noise.remove, or a threshold given outright."""
+    return bool(cfg.remove) or cfg.threshold >= 0
+
+
+def _finite(v: float) -> float | None:
+    """A threshold for report.json: None (null) where none applies (JSON has no inf)."""
+    return float(v) if np.isfinite(v) else None

@@ -23,7 +23,9 @@ from hairocl.export import hair_colours
 from reference_hair import read_hair, read_ply_polylines
 from devices import DEVICE
 
-SETTINGS = ["roots.count=600", "growth.max_length=0.3", "run.checkpoint_seconds=0.05"]
+# noise.remove: the export tests re-threshold what removal took away
+SETTINGS = ["roots.count=600", "growth.max_length=0.3", "run.checkpoint_seconds=0.05",
+            "noise.remove=true"]
 
 
 def _config(extra=()):

@@ -77,13 +77,18 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     here as the tangent prior did, with F1 unchanged, and took ratboy from 0.02-0.03 to
     0.18-0.20 and the ponytail up 0.03-0.04. So, as then, the precision floor moved down
     (0.66 -> 0.65) and the recall floor up (0.80 -> 0.85); F1's stays (docs/DECISIONS.md,
-    "A deep layer hides hair for longer")."""
+    "A deep layer hides hair for longer"). Noise removal off by default (first stop of
+    2026-12-24; it removed 395 hairs here): P 0.649, R 0.908, F1 0.757 (0.7587 before),
+    length 1.12, jitter 0.51 mm. It gained 0.06 F1 on average over 13 captures of
+    third-party and built-in grooms filmed for 4 frames (fibermesh +0.24, the ponytail
+    +0.21), so once more the precision floor moves down (0.65 -> 0.64) and the recall floor
+    up (0.85 -> 0.88); F1's stays (docs/DECISIONS.md, "Noise removal off by default")."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)
-    assert m["precision@3mm,30deg"] >= 0.65, m
+    assert m["precision@3mm,30deg"] >= 0.64, m
     assert 0.7 <= m["length_ratio"] <= 1.3, m
-    assert m["recall@3mm,30deg"] >= 0.85, m
+    assert m["recall@3mm,30deg"] >= 0.88, m
     assert m["f1@3mm,30deg"] >= 0.73, m
     assert m["jitter_mm"] <= 3 * m["jitter_truth_mm"], m
 
@@ -151,6 +156,42 @@ def test_noise_measure_matches_eq10():
     noise = np.array([1.0, 2, 3, 4, 100])
     assert noise_threshold(noise, NoiseConfig()) == pytest.approx(3 + 3 * 1)
     assert noise_threshold(noise, NoiseConfig(threshold=7.0)) == 7.0
+
+
+def test_noise_removal_is_off_unless_asked():
+    """At the defaults every hair of two or more points is kept and report.json names no
+    threshold (null) but the paper's rule's value; noise.remove = true applies median +
+    3 MAD, and a threshold given outright applies itself."""
+    rng = np.random.default_rng(3)
+    H, F, P, Ls = 40, 5, 20, 0.8e-3                          # hairs of 15.2 mm
+    line = (Ls * np.arange(P))[None, None, :, None] * np.array([0, 0, 1.0])
+    pos = np.broadcast_to(line, (H, F, P, 3)).copy()
+    shake = np.zeros(H)
+    shake[[3, 17, 29]] = [5e-3, 8e-3, 1.2e-2]                 # three hairs vibrate
+    pos += shake[:, None, None, None] * rng.normal(size=(H, F, P, 3))
+    pos += 2e-5 * rng.normal(size=(H, F, P, 3))               # the rest barely move
+    count = np.full(H, P)
+    count[5] = 1                                              # a single point: never kept
+    e = noise_measure(pos, count, Ls)
+    med = np.median(e[count >= 2])
+    c = hairocl.Config()
+    s = finish(pos, count, c)
+    assert len(s) == H - 1 and s.report["hairs_removed_noise"] == 0
+    assert s.report["noise_threshold"] is None
+    assert s.report["noise_threshold_auto"] == pytest.approx(
+        noise_threshold(e[count >= 2], c.noise, (count[count >= 2] - 1) * Ls))
+    assert np.array_equal(s.noise, e[count >= 2].astype(np.float32))
+    on = hairocl.Config().with_overrides(["noise.remove=true"])
+    s = finish(pos, count, on)
+    assert sorted(set(range(H)) - set(s.root_index.tolist())) == [3, 5, 17, 29]
+    assert s.report["hairs_removed_noise"] == 3
+    assert s.report["noise_threshold"] == s.report["noise_threshold_auto"] > med
+    given = hairocl.Config().with_overrides([f"noise.threshold={float(e[17]) * 1.01!r}"])
+    s = finish(pos, count, given)                             # 29 only: 17 is under it
+    assert sorted(set(range(H)) - set(s.root_index.tolist())) == [5, 29]
+    assert s.report["noise_threshold"] == pytest.approx(e[17] * 1.01)
+    assert s.report["noise_threshold_auto"] == pytest.approx(      # the rule's, not the given
+        noise_threshold(e[count >= 2], c.noise, (count[count >= 2] - 1) * Ls))
 
 
 class _PixelCamera:
