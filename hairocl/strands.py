@@ -587,8 +587,9 @@ def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = Non
     noise = noise_measure(positions, count, cfg.growth.segment_length)
     auto = noise_threshold(noise, replace(cfg.noise, threshold=-1.0),
                            (count - 1) * cfg.growth.segment_length)
+    # a threshold given outright applies whatever noise.remove says; else the rule's, if asked
     applied = (cfg.noise.threshold if cfg.noise.threshold >= 0
-               else auto if removes_noise(cfg.noise) else float("inf"))
+               else auto if cfg.noise.remove else float("inf"))
     noisy = (noise > applied) & (count >= 2)
     idx = np.nonzero((count >= 2) & ~noisy)[0]
     P = int(count[idx].max()) if len(idx) else 1
@@ -599,11 +600,6 @@ def finish(positions: np.ndarray, count: np.ndarray, config: Config | None = Non
                                           "hairs_kept": int(len(idx)),
                                           "hairs_removed_noise": int(noisy.sum()),
                                           "hairs_too_short": int(np.sum(count < 2))})
-
-
-def removes_noise(cfg: NoiseConfig) -> bool:
-    """Whether noisy hairs are removed: noise.remove, or a threshold given outright."""
-    return bool(cfg.remove) or cfg.threshold >= 0
 
 
 def _finite(v: float) -> float | None:
