@@ -389,6 +389,16 @@ class GrowthConfig:
                                              "is not hair gets lines from different strands "
                                              "(15: ponytail gains more, dense loses 0.016)",
                                  gt=0.0, hi=90.0)
+    seed_quantile: float = _p(1.0, "1", "the seed's line test reads this quantile of its views' "
+                                         "disagreements (1, the default: the worst view). The "
+                                         "worst of more views is larger: at 1, 18-21% of the "
+                                         "points two views see pass, 0-0.6% of those six or "
+                                         "more see, so a 12-view rig seeds half as much as a "
+                                         "6-view one. 0.5 lifts fibermesh on the 12-view rig "
+                                         "0.469 -> 0.743 but costs wavy 0.052, ruby 0.020 and "
+                                         "the paper preset 0.042 (docs/DECISIONS.md, 'The "
+                                         "seeds' line test and the number of views'); "
+                                         "measured, not a default", gt=0.0, hi=1.0)
     seed_depth: float = _p(9e-3, "m", "a seed lies 0.5 mm to this deep inside the hull in every "
                                       "frame (the seen hair lies 4-28 mm in on one-sided rigs; "
                                       "3 mm until the seventh stop of 2026-12-21: docs/"

@@ -99,16 +99,17 @@ def hair_share(volume: Volume, labels: np.ndarray, points: np.ndarray, frame: in
 
 
 def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
-                      lines: np.ndarray, frame: int = 0, seen: np.ndarray | None = None
-                      ) -> np.ndarray:
-    """deg [n]: the largest angle, over the views that see each point (seen [n, C]; by
-    default every camera that sees it), between the point's 3D line projected into a view
-    and that view's orientation map there."""
+                      lines: np.ndarray, frame: int = 0, seen: np.ndarray | None = None,
+                      quantile: float = 1.0) -> np.ndarray:
+    """deg [n]: over the views that see each point (seen [n, C]; by default every camera
+    that sees it), the angle between the point's 3D line projected into a view and that
+    view's orientation map there, at this quantile of the views (1: the largest; linear
+    between views, as numpy's quantile). A point no view sees gets 0."""
     cams = volume.cameras[:theta.shape[1]]
     H, W = theta.shape[2:]
     if seen is None:
         seen = volume.visible(points, frame)[:, :len(cams)]
-    worst = np.zeros(len(points))
+    per_view = np.full((len(points), len(cams)), np.nan)
     for j, cam in enumerate(cams):
         a = cam.project(points)
         b = cam.project(points + SEED_STEP * lines)
@@ -118,8 +119,12 @@ def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
             v = np.clip(np.nan_to_num(np.rint(a[:, 1]), nan=-1), 0, H - 1).astype(int)
         d = np.abs(phi - theta[frame, j, v, u]) % np.pi
         d = np.degrees(np.minimum(d, np.pi - d))
-        worst = np.where(seen[:, j] & np.isfinite(d), np.maximum(worst, d), worst)
-    return worst
+        per_view[:, j] = np.where(seen[:, j] & np.isfinite(d), d, np.nan)
+    some = np.isfinite(per_view).any(axis=1)
+    out = np.zeros(len(points))
+    if some.any():
+        out[some] = np.nanquantile(per_view[some], quantile, axis=1)
+    return out
 
 
 def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
@@ -150,7 +155,7 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     o, used = o.reshape(len(pts), F, 3)[:, 0].astype(np.float64), used.reshape(len(pts), F)
     ok = (used >= SEED_VIEWS).all(axis=1)
     pts, o, seen0 = pts[ok], o[ok], seen0[ok]
-    worst = line_disagreement(volume, theta, pts, o, 0, seen0)
+    worst = line_disagreement(volume, theta, pts, o, 0, seen0, cfg.seed_quantile)
     ok = worst <= cfg.seed_consistency
     if cfg.seed_pick == "best" and cfg.seed_cell_share > 0:
         ok &= cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing) >= cfg.seed_cell_share

@@ -49,7 +49,8 @@ def test_halves_are_joined_from_the_end_nearer_the_scalp_with_the_tips_stop_code
 
 def test_line_disagreement_is_near_zero_for_the_line_the_views_saw(small_capture_dir):
     """Maps painted with the projection of one 3D line at a point: that line agrees with
-    every view, lines turned from it do not; the measure is the largest angle over the views."""
+    every view, lines turned from it do not; the measure is the largest angle over the views
+    (growth.seed_quantile's 1) or a quantile of them."""
     cap = hairocl.load_capture(small_capture_dir)
     cams = cap.cameras
     H, W = cams[0].height, cams[0].width
@@ -69,6 +70,13 @@ def test_line_disagreement_is_near_zero_for_the_line_the_views_saw(small_capture
     turned = np.cos(np.radians(40)) * line + np.sin(np.radians(40)) * off
     worst = line_disagreement(vol, theta, p, turned[None])[0]
     assert 5.0 < worst <= 90.0, worst
+    # one view's map turned across the line: the worst view says so, the median view not
+    seen = vol.visible(p, 0)[:, :len(cams)]
+    assert seen.sum() >= 3, seen
+    j = int(np.flatnonzero(seen[0])[0])
+    theta[0, j] = (theta[0, j] + np.pi / 2) % np.pi
+    assert line_disagreement(vol, theta, p, line[None])[0] > 89.0
+    assert line_disagreement(vol, theta, p, line[None], quantile=0.5)[0] < 0.05
 
 
 def test_cover_and_one_seed_per_cell():
