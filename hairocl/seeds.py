@@ -155,13 +155,14 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     o, used = o.reshape(len(pts), F, 3)[:, 0].astype(np.float64), used.reshape(len(pts), F)
     ok = (used >= SEED_VIEWS).all(axis=1)
     pts, o, seen0 = pts[ok], o[ok], seen0[ok]
-    worst = line_disagreement(volume, theta, pts, o, 0, seen0, cfg.seed_quantile)
-    ok = worst <= cfg.seed_consistency
+    disagreement = line_disagreement(volume, theta, pts, o, 0, seen0, cfg.seed_quantile)
+    ok = disagreement <= cfg.seed_consistency
     if cfg.seed_pick == "best" and cfg.seed_cell_share > 0:
         ok &= cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing) >= cfg.seed_cell_share
     keep = np.flatnonzero(ok)
     if cfg.seed_pick == "best":
-        keep = keep[one_per_cell(pts[keep], volume.grid.origin, cfg.seed_spacing, worst[keep])]
+        keep = keep[one_per_cell(pts[keep], volume.grid.origin, cfg.seed_spacing,
+                                 disagreement[keep])]
     return pts[keep], o[keep]
 
 
