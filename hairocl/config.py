@@ -399,6 +399,17 @@ class GrowthConfig:
                                          "the paper preset 0.042 (docs/DECISIONS.md, 'The "
                                          "seeds' line test and the number of views'); "
                                          "measured, not a default", gt=0.0, hi=1.0)
+    seed_agree: int = _p(0, "count", "the seed's line test reads only the views that agree "
+                                     "best with its line, this many of them (fewer see it: "
+                                     "all; 0, the default: every view): with seed_quantile 1, "
+                                     "this many views must agree to seed_consistency however "
+                                     "many see the seed. 5 lifts fibermesh on the 12-view rig "
+                                     "0.469 -> 0.753 and curly there 0.395 -> 0.431, leaves "
+                                     "the 6-view quick rig within -0.014..+0.002, but costs "
+                                     "the 12-view paper preset 0.043 (P 0.752 -> 0.684, recall "
+                                     "the same: its new seeds are not on hair); 4 and 6 "
+                                     "likewise (docs/DECISIONS.md, 'The seeds' line test by "
+                                     "agreeing views'); measured, not a default", lo=0)
     seed_depth: float = _p(9e-3, "m", "a seed lies 0.5 mm to this deep inside the hull in every "
                                       "frame (the seen hair lies 4-28 mm in on one-sided rigs; "
                                       "3 mm until the seventh stop of 2026-12-21: docs/"

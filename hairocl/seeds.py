@@ -6,9 +6,9 @@ reaches (a ponytail's tail past the tie the rig cannot see into, hair hanging be
 hides it), nothing is reconstructed. A seed is a point inside the hull's surface
 (to growth.seed_depth), at least growth.seed_cover from every hair grown from a root, that
 two cameras see, that every view seeing it labels hair (growth.seed_hair_share), and whose
-observed line (Eq. 1-2) every camera that sees it agrees with to growth.seed_consistency:
-a point of the visual hull that is not hair gets lines from different strands, which do
-not agree. Each cube of growth.seed_spacing keeps one (growth.seed_pick: the one whose
+observed line (Eq. 1-2) every camera that sees it (growth.seed_agree: that many of them)
+agrees with to growth.seed_consistency: a point of the visual hull that is not hair gets
+lines from different strands, which do not agree. Each cube of growth.seed_spacing keeps one (growth.seed_pick: the one whose
 views agree best, or its first candidate). Each seed grows two half-hairs with the same
 step and stop rules as a root's, one along its line and one against it, joined into one
 hair that starts at the end nearer the scalp.
@@ -100,11 +100,13 @@ def hair_share(volume: Volume, labels: np.ndarray, points: np.ndarray, frame: in
 
 def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
                       lines: np.ndarray, frame: int = 0, seen: np.ndarray | None = None,
-                      quantile: float = 1.0) -> np.ndarray:
+                      quantile: float = 1.0, agree: int = 0) -> np.ndarray:
     """deg [n]: over the views that see each point (seen [n, C]; by default every camera
     that sees it), the angle between the point's 3D line projected into a view and that
-    view's orientation map there, at this quantile of the views (1: the largest; linear
-    between views, as numpy's quantile). A point no view sees gets 0."""
+    view's orientation map there, at this quantile (1: the largest; linear between views, as
+    numpy's quantile) of its agree best-agreeing views (0: of all; fewer see it: all of
+    them). So agree = k, quantile 1 reads the k-th smallest: k views must agree, however
+    many see the point. A point no view sees gets 0."""
     cams = volume.cameras[:theta.shape[1]]
     H, W = theta.shape[2:]
     if seen is None:
@@ -120,6 +122,8 @@ def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
         d = np.abs(phi - theta[frame, j, v, u]) % np.pi
         d = np.degrees(np.minimum(d, np.pi - d))
         per_view[:, j] = np.where(seen[:, j] & np.isfinite(d), d, np.nan)
+    if agree > 0:
+        per_view = np.sort(per_view, axis=1)[:, :agree]     # NaNs sort last
     some = np.isfinite(per_view).any(axis=1)
     out = np.zeros(len(points))
     if some.any():
@@ -155,7 +159,8 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
     o, used = o.reshape(len(pts), F, 3)[:, 0].astype(np.float64), used.reshape(len(pts), F)
     ok = (used >= SEED_VIEWS).all(axis=1)
     pts, o, seen0 = pts[ok], o[ok], seen0[ok]
-    disagreement = line_disagreement(volume, theta, pts, o, 0, seen0, cfg.seed_quantile)
+    disagreement = line_disagreement(volume, theta, pts, o, 0, seen0, cfg.seed_quantile,
+                                     cfg.seed_agree)
     ok = disagreement <= cfg.seed_consistency
     if cfg.seed_pick == "best" and cfg.seed_cell_share > 0:
         ok &= cell_share(pts, ok, volume.grid.origin, cfg.seed_spacing) >= cfg.seed_cell_share

@@ -50,7 +50,7 @@ def test_halves_are_joined_from_the_end_nearer_the_scalp_with_the_tips_stop_code
 def test_line_disagreement_is_near_zero_for_the_line_the_views_saw(small_capture_dir):
     """Maps painted with the projection of one 3D line at a point: that line agrees with
     every view, lines turned from it do not; the measure is the largest angle over the views
-    (growth.seed_quantile's 1) or a quantile of them."""
+    (growth.seed_quantile's 1), a quantile of them, or the k-th smallest (growth.seed_agree)."""
     cap = hairocl.load_capture(small_capture_dir)
     cams = cap.cameras
     H, W = cams[0].height, cams[0].width
@@ -77,6 +77,17 @@ def test_line_disagreement_is_near_zero_for_the_line_the_views_saw(small_capture
     theta[0, j] = (theta[0, j] + np.pi / 2) % np.pi
     assert line_disagreement(vol, theta, p, line[None])[0] > 89.0
     assert line_disagreement(vol, theta, p, line[None], quantile=0.5)[0] < 0.05
+    # growth.seed_agree k: the k-th best-agreeing view, so k = n - 1 drops the turned view
+    # and k = n (or more: all the views there are) keeps it
+    n = int(seen.sum())
+    assert line_disagreement(vol, theta, p, line[None], agree=n - 1)[0] < 0.05
+    assert line_disagreement(vol, theta, p, line[None], agree=n)[0] > 89.0
+    assert line_disagreement(vol, theta, p, line[None], agree=n + 5)[0] > 89.0
+    # two views turned: one fewer agreeing view is needed to pass
+    j2 = int(np.flatnonzero(seen[0])[1])
+    theta[0, j2] = (theta[0, j2] + np.radians(30)) % np.pi
+    assert line_disagreement(vol, theta, p, line[None], agree=n - 1)[0] > 25.0
+    assert line_disagreement(vol, theta, p, line[None], agree=n - 2)[0] < 0.05
 
 
 def test_cover_and_one_seed_per_cell():
