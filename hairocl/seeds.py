@@ -8,10 +8,10 @@ hides it), nothing is reconstructed. A seed is a point inside the hull's surface
 two cameras see, that every view seeing it labels hair (growth.seed_hair_share), and whose
 observed line (Eq. 1-2) every camera that sees it (growth.seed_agree: that many of them)
 agrees with to growth.seed_consistency: a point of the visual hull that is not hair gets
-lines from different strands, which do not agree. Each cube of growth.seed_spacing keeps one (growth.seed_pick: the one whose
-views agree best, or its first candidate). Each seed grows two half-hairs with the same
-step and stop rules as a root's, one along its line and one against it, joined into one
-hair that starts at the end nearer the scalp.
+lines from different strands, which do not agree. Each cube of growth.seed_spacing keeps
+one (growth.seed_pick: the one whose views agree best, or its first candidate). Each seed
+grows two half-hairs with the same step and stop rules as a root's, one along its line and
+one against it, joined into one hair that starts at the end nearer the scalp.
 """
 
 from __future__ import annotations
