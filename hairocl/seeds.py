@@ -122,13 +122,24 @@ def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
         d = np.abs(phi - theta[frame, j, v, u]) % np.pi
         d = np.degrees(np.minimum(d, np.pi - d))
         per_view[:, j] = np.where(seen[:, j] & np.isfinite(d), d, np.nan)
-    if agree > 0:
-        per_view = np.sort(per_view, axis=1)[:, :agree]     # NaNs sort last
-    some = np.isfinite(per_view).any(axis=1)
-    out = np.zeros(len(points))
-    if some.any():
-        out[some] = np.nanquantile(per_view[some], quantile, axis=1)
-    return out
+    return sorted_quantile(np.sort(per_view, axis=1), quantile, agree)
+
+
+def sorted_quantile(rows: np.ndarray, quantile: float, first: int = 0) -> np.ndarray:
+    """[n]: the quantile (linear between values, as numpy's) of each row's finite values,
+    of only its first ``first`` of them when > 0; 0 for a row with none. rows [n, m] is
+    sorted ascending with NaNs last (np.sort's order). Vectorized: np.nanquantile over rows
+    takes seconds at a 12-view rig's 45,000 seed candidates."""
+    m = np.isfinite(rows).sum(axis=1)
+    if first > 0:
+        m = np.minimum(m, first)
+    last = np.maximum(m - 1, 0)
+    pos = quantile * last
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, last)
+    r = np.arange(len(rows))
+    a, b = rows[r, lo], rows[r, hi]
+    return np.where(m > 0, a + (pos - lo) * (b - a), 0.0)
 
 
 def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,

@@ -9,7 +9,7 @@ import pytest
 
 import hairocl
 from hairocl.seeds import (cell_share, covered, join_halves, line_disagreement, one_per_cell,
-                           views)
+                           sorted_quantile, views)
 from hairocl.volume import pixel_metres
 from devices import DEVICE
 
@@ -88,6 +88,26 @@ def test_line_disagreement_is_near_zero_for_the_line_the_views_saw(small_capture
     theta[0, j2] = (theta[0, j2] + np.radians(30)) % np.pi
     assert line_disagreement(vol, theta, p, line[None], agree=n - 1)[0] > 25.0
     assert line_disagreement(vol, theta, p, line[None], agree=n - 2)[0] < 0.05
+
+
+def test_sorted_quantile_matches_numpy_on_random_rows():
+    """The line test's vectorized quantile against np.nanquantile (float64) on fresh random
+    rows with NaN gaps, whole rows and their first k values; the largest is exact."""
+    rng = np.random.default_rng()
+    d = rng.uniform(0, 90, (400, 9))
+    d[rng.random(d.shape) < 0.5] = np.nan
+    d[:5] = np.nan
+    rows = np.sort(d, axis=1)
+    for q in (0.0, 0.3, 0.5, 1.0):
+        for k in (0, 1, 2, 4, 9, 12):
+            part = rows[:, :k] if k else rows
+            some = np.isfinite(part).any(axis=1)
+            ref = np.zeros(len(rows))
+            ref[some] = np.nanquantile(part[some], q, axis=1)
+            got = sorted_quantile(rows, q, k)
+            assert np.allclose(got, ref, rtol=0, atol=1e-9), (q, k)
+            if q == 1.0:
+                assert np.array_equal(got, ref)
 
 
 def test_cover_and_one_seed_per_cell():
