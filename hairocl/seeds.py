@@ -6,12 +6,17 @@ reaches (a ponytail's tail past the tie the rig cannot see into, hair hanging be
 hides it), nothing is reconstructed. A seed is a point inside the hull's surface
 (to growth.seed_depth), at least growth.seed_cover from every hair grown from a root, that
 two cameras see, that every view seeing it labels hair (growth.seed_hair_share), and whose
-observed line (Eq. 1-2) every camera that sees it (growth.seed_agree: that many of them)
-agrees with to growth.seed_consistency: a point of the visual hull that is not hair gets
-lines from different strands, which do not agree. Each cube of growth.seed_spacing keeps
-one (growth.seed_pick: the one whose views agree best, or its first candidate). Each seed
-grows two half-hairs with the same step and stop rules as a root's, one along its line and
-one against it, joined into one hair that starts at the end nearer the scalp.
+observed line (Eq. 1-2) growth.seed_agree of the cameras that see it (all of them where
+fewer do) agree with to growth.seed_consistency: a point of the visual hull that is not
+hair gets lines from different strands, which do not agree. Nor is a seed a point whose
+pixel, in growth.seed_explained of the views that see it, already shows a root's hair
+drawn along that view's map (growth.seed_explained_angle): the roots' hairs explain what
+those views see there, and a seed there is the hull's empty part more often than hair
+(docs/DECISIONS.md, "Seeds where the roots' hairs explain the views"). Each cube of
+growth.seed_spacing keeps one (growth.seed_pick: the one whose views agree best, or its
+first candidate). Each seed grows two half-hairs with the same step and stop rules as a
+root's, one along its line and one against it, joined into one hair that starts at the end
+nearer the scalp.
 """
 
 from __future__ import annotations
@@ -98,6 +103,89 @@ def hair_share(volume: Volume, labels: np.ndarray, points: np.ndarray, frame: in
     return np.where(n > 0, (hair & seen).sum(axis=1) / np.maximum(n, 1), 1.0)
 
 
+def front_directions(cam, hairs: np.ndarray, height: int, width: int) -> np.ndarray:
+    """rad [H, W]: the image direction of the nearest hair segment drawn at each pixel and
+    its 8 neighbours (NaN: none). hairs [n, P, 3], NaN past each hair's end. A segment is
+    drawn at the pixel of its ends' projections' mean (segments span about a pixel)."""
+    out = np.full((height, width), np.nan)
+    live = np.isfinite(hairs).all(axis=2)
+    seg = np.flatnonzero((live[:, :-1] & live[:, 1:]).reshape(-1))
+    if len(seg) == 0:
+        return out
+    P = hairs.shape[1]
+    start = seg + seg // (P - 1)                   # a segment's first point, flat
+    flat = live.reshape(-1)
+    where = np.cumsum(flat) - 1                    # a live point's row among the live ones
+    uv, z = cam.project(hairs.reshape(-1, 3)[flat].astype(np.float64), return_depth=True)
+    ia, ib = where[start], where[start + 1]
+    phi = np.arctan2(uv[ib, 1] - uv[ia, 1], uv[ib, 0] - uv[ia, 0])
+    zm = 0.5 * (z[ia] + z[ib])
+    with np.errstate(invalid="ignore"):
+        u, v = np.rint(0.5 * (uv[ia, 0] + uv[ib, 0])), np.rint(0.5 * (uv[ia, 1] + uv[ib, 1]))
+        ok = np.isfinite(phi) & np.isfinite(zm) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    pix = v[ok].astype(np.int64) * width + u[ok].astype(np.int64)
+    zm, phi = zm[ok], phi[ok]
+    order = np.lexsort((zm, pix))                        # by pixel, nearest first
+    first = order[np.r_[True, np.diff(pix[order]) != 0]]
+    depth = np.full(height * width, np.inf)
+    depth[pix[first]], out.reshape(-1)[pix[first]] = zm[first], phi[first]
+    depth = depth.reshape(height, width)
+    pad_d = np.pad(depth, 1, constant_values=np.inf)
+    pad_a = np.pad(out, 1, constant_values=np.nan)
+    best_d, best_a = depth.copy(), out.copy()
+    for dv in (0, 1, 2):
+        for du in (0, 1, 2):
+            d = pad_d[dv:dv + height, du:du + width]
+            nearer = d < best_d
+            best_d = np.where(nearer, d, best_d)
+            best_a = np.where(nearer, pad_a[dv:dv + height, du:du + width], best_a)
+    return best_a
+
+
+def explained_share(volume: Volume, theta: np.ndarray, points: np.ndarray,
+                    hairs: np.ndarray, seen: np.ndarray, angle: float,
+                    frame: int = 0) -> np.ndarray:
+    """[n]: the share of the views that see each point (seen [n, C]) whose nearest hair
+    drawn at its pixel (front_directions of hairs [m, P, 3]) runs within angle (deg) of
+    that view's orientation map there: what those views see there, the hairs already
+    draw. 0 where no view sees it."""
+    cams = volume.cameras[:theta.shape[1]]
+    H, W = theta.shape[2:]
+    agree = np.zeros(seen.shape, bool)
+    for j, cam in enumerate(cams):
+        if not seen[:, j].any():
+            continue
+        drawn = front_directions(cam, hairs, H, W)
+        a = cam.project(points)
+        with np.errstate(invalid="ignore"):
+            u = np.clip(np.nan_to_num(np.rint(a[:, 0]), nan=-1), 0, W - 1).astype(int)
+            v = np.clip(np.nan_to_num(np.rint(a[:, 1]), nan=-1), 0, H - 1).astype(int)
+        d = np.abs(drawn[v, u] - theta[frame, j, v, u]) % np.pi
+        with np.errstate(invalid="ignore"):
+            agree[:, j] = seen[:, j] & (np.degrees(np.minimum(d, np.pi - d)) <= angle)
+    n = seen.sum(axis=1)
+    return np.where(n > 0, agree.sum(axis=1) / np.maximum(n, 1), 0.0)
+
+
+def explained_hair(volume: Volume, theta: np.ndarray, labels: np.ndarray,
+                   hairs: np.ndarray, angle: float, frame: int = 0) -> float:
+    """The share of the pixels the views label hair (labels [C, F, H, W], 2 = hair) where
+    the nearest of hairs [m, P, 3] drawn there runs within angle (deg) of the view's
+    orientation map: how much of the seen hair those hairs already explain (0: none
+    labelled)."""
+    cams = volume.cameras[:theta.shape[1]]
+    H, W = theta.shape[2:]
+    hit = total = 0
+    for j, cam in enumerate(cams):
+        hair = labels[j, frame] == 2
+        drawn = front_directions(cam, hairs, H, W)[hair]
+        d = np.abs(drawn - theta[frame, j][hair]) % np.pi
+        with np.errstate(invalid="ignore"):
+            hit += int((np.degrees(np.minimum(d, np.pi - d)) <= angle).sum())
+        total += int(hair.sum())
+    return hit / total if total else 0.0
+
+
 def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
                       lines: np.ndarray, frame: int = 0, seen: np.ndarray | None = None,
                       quantile: float = 1.0, agree: int = 0) -> np.ndarray:
@@ -143,11 +231,14 @@ def sorted_quantile(rows: np.ndarray, quantile: float, first: int = 0) -> np.nda
 
 
 def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
-               kept: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
+               kept: np.ndarray, config: Config, hairs: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Seed points [n, 3] and their observed lines [n, 3] (frame 0): see the module.
 
-    kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); labels: [C, F, H, W]
-    with hair grown by growth.seed_hair_reach, as the hair-label test reads them."""
+    kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); hairs: the same
+    hairs as polylines [R, P, 3] (NaN past each end) for growth.seed_explained (None: that
+    test is off); labels: [C, F, H, W] with hair grown by growth.seed_hair_reach, as the
+    hair-label test reads them."""
     cfg = config.growth
     F, C = volume.occupancy.shape[0], theta.shape[1]
     pts = candidates(volume, cfg)
@@ -158,6 +249,10 @@ def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
         seen = seen0[ok] if k == 0 else views(volume, pts[ok], k, C, cfg)
         ok[ok] = hair_share(volume, labels, pts[ok], k, seen) >= cfg.seed_hair_share
     pts, seen0 = pts[ok], seen0[ok]
+    if cfg.seed_explained > 0 and hairs is not None and len(pts):
+        ok = explained_share(volume, theta, pts, hairs, seen0,
+                             cfg.seed_explained_angle) < cfg.seed_explained
+        pts, seen0 = pts[ok], seen0[ok]
     if cfg.seed_pick == "first":
         keep = one_per_cell(pts, volume.grid.origin, cfg.seed_spacing)
         pts, seen0 = pts[keep], seen0[keep]
@@ -229,7 +324,8 @@ def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
     grown = past_count_nan(pos[:, :1], np.where(count >= 2, count, 0))   # frame 0's hairs
     machinery = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
     lab = hair_reach(labels, reach_pixels(volume, cfg.seed_hair_reach))
-    pts, lines = find_seeds(volume, lab, theta, machinery[0], grown.reshape(-1, 3), config)
+    pts, lines = find_seeds(volume, lab, theta, machinery[0], grown.reshape(-1, 3), config,
+                            hairs=grown[:, 0])
     log(f"seeds: {len(pts)} on seen hair no root's hair reached")
     if len(pts) == 0:
         return pos, count, stop

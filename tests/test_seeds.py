@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 import hairocl
-from hairocl.seeds import (cell_share, covered, join_halves, line_disagreement, one_per_cell,
-                           sorted_quantile, views)
+from hairocl.cameras import look_at
+from hairocl.seeds import (cell_share, covered, explained_share, front_directions, join_halves,
+                           line_disagreement, one_per_cell, sorted_quantile, views)
 from hairocl.volume import pixel_metres
 from devices import DEVICE
 
@@ -245,3 +246,68 @@ def test_a_seed_is_hair_in_every_view_that_sees_it(seeded):
     half = hairocl.Config().with_overrides(base + ["growth.seed_hair_share=0.5"])
     pts3, _ = find_seeds(p.volume, skin, p.theta, observer, kept, half)
     assert views(p.volume, pts3, 0, p.theta.shape[1], half.growth)[:, j].any()
+
+
+def _overhead(width: int = 64, height: int = 48):
+    """A pinhole 1 m above the origin looking down -z (1 cm near z = 0 spans 1 pixel)."""
+    return look_at("top", [0, 0, 1.0], [0, 0, 0], [0, 1, 0], width, height, focal=100.0)
+
+
+def _hair(start, end, n=40):
+    t = np.linspace(0, 1, n)[:, None]
+    return np.asarray(start, float) + t * (np.asarray(end, float) - np.asarray(start, float))
+
+
+def test_front_directions_draw_the_nearest_hair_and_its_neighbours_only():
+    """Two hairs cross over one pixel column at different depths: where both are drawn the
+    nearer one's image direction wins, each is drawn one pixel either side, and two pixels
+    off any hair nothing is; a speck of hair nearer still takes its pixel and the 8 around."""
+    cam = _overhead()
+    H, W = cam.height, cam.width
+    along_x = _hair([-0.2, 0.0, 0.10], [0.2, 0.0, 0.10], 400)   # nearer the camera
+    along_y = _hair([0.0, -0.15, 0.0], [0.0, 0.15, 0.0], 400)
+    hairs = np.full((2, 450, 3), np.nan)     # segments of 1 mm: several drawn per pixel
+    hairs[0, :400], hairs[1, :400] = along_x, along_y
+    drawn = front_directions(cam, hairs, H, W)
+    uv = lambda p: np.rint(cam.project(np.asarray([p], float))[0]).astype(int)
+    phi = lambda a, b: np.arctan2(*(cam.project(np.asarray([b], float))[0]
+                                    - cam.project(np.asarray([a], float))[0])[::-1])
+    u, v = uv([0.0, 0.0, 0.10])
+    ax, ay = phi(along_x[0], along_x[-1]), phi(along_y[0], along_y[-1])
+    assert np.isclose(drawn[v, u], ax, atol=1e-6)            # the crossing: the nearer hair
+    for dv in (-1, 1):
+        assert np.isclose(drawn[v + dv, u], ax, atol=1e-6)   # its neighbours too
+    u2, v2 = uv([0.0, 0.1, 0.0])                             # only the far hair here
+    assert np.isclose(drawn[v2, u2], ay, atol=1e-6)
+    assert np.isclose(drawn[v2, u2 + 1], ay, atol=1e-6)
+    assert np.isnan(drawn[v2, u2 + 2]) and np.isnan(drawn[v2, u2 - 2])
+    assert np.isnan(drawn[2, 2])                             # a corner far from both
+    assert np.isfinite(drawn).sum() < 0.25 * H * W
+    # a 1 mm hair nearer still, over the far hair only: drawn there, as the far one around
+    speck = np.full((1, 450, 3), np.nan)
+    speck[0, :2] = [[0.0005, 0.08, 0.2], [-0.0005, 0.08, 0.2]]   # in line with (0, 0.1, 0)
+    drawn = front_directions(cam, np.concatenate([hairs, speck]), H, W)
+    sx = phi(speck[0, 0], speck[0, 1])
+    assert np.isclose(drawn[v2, u2], sx, atol=1e-6) and np.isclose(drawn[v2 + 1, u2], sx, atol=1e-6)
+    assert np.isclose(drawn[v2 + 2, u2], ay, atol=1e-6)
+
+
+def test_explained_share_counts_the_views_whose_map_runs_along_the_drawn_hair():
+    """Three views see a point on a hair; maps painted along the drawn hair in two of them
+    and across it in the third explain it in 2 of 3 views; a point off the hair in none."""
+    cams = [look_at(f"c{j}", [0.05 * (j - 1), 0.02 * j, 1.0], [0, 0, 0], [0, 1, 0], 64, 48,
+                    focal=100.0) for j in range(3)]
+    hairs = _hair([-0.2, 0.01, 0.0], [0.2, -0.01, 0.0])[None]
+    theta = np.zeros((1, 3, 48, 64))
+    for j, cam in enumerate(cams):
+        drawn = front_directions(cam, hairs, 48, 64)
+        theta[0, j] = np.where(np.isfinite(drawn), drawn, 0.0) + (np.pi / 2 if j == 2 else 0.0)
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 0.15, 0.0]])
+    seen = np.ones((2, 3), bool)
+    vol = _Scalp(cams)
+    share = explained_share(vol, theta, points, hairs, seen, angle=20.0)
+    assert np.allclose(share, [2 / 3, 0.0])
+    assert np.allclose(explained_share(vol, theta, points, hairs, seen, angle=91.0), [1, 0])
+    seen[0, 2] = False                                # the view that disagrees does not see it
+    assert np.allclose(explained_share(vol, theta, points, hairs, seen, angle=20.0), [1, 0])
+    assert np.allclose(explained_share(vol, theta, points, hairs[:, :0], seen, 20.0), [0, 0])
