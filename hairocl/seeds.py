@@ -103,21 +103,44 @@ def hair_share(volume: Volume, labels: np.ndarray, points: np.ndarray, frame: in
     return np.where(n > 0, (hair & seen).sum(axis=1) / np.maximum(n, 1), 1.0)
 
 
-def front_directions(cam, hairs: np.ndarray, height: int, width: int) -> np.ndarray:
-    """rad [H, W]: the image direction of the nearest hair segment drawn at each pixel and
-    its 8 neighbours (NaN: none). hairs [n, P, 3], NaN past each hair's end. A segment is
-    drawn at the pixel of its ends' projections' mean (segments span about a pixel)."""
-    out = np.full((height, width), np.nan)
+def _pixel(uv: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest pixel's column and row of each projection [n, 2], clamped to the image
+    (NaN: the corner pixel; the callers mask those by the views that see the point)."""
+    with np.errstate(invalid="ignore"):
+        u = np.clip(np.nan_to_num(np.rint(uv[:, 0]), nan=-1), 0, width - 1).astype(int)
+        v = np.clip(np.nan_to_num(np.rint(uv[:, 1]), nan=-1), 0, height - 1).astype(int)
+    return u, v
+
+
+def _line_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """deg: the angle between image lines at directions a and b (rad; a line has no sign)."""
+    d = np.abs(a - b) % np.pi
+    return np.degrees(np.minimum(d, np.pi - d))
+
+
+def hair_segments(hairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The finite points [k, 3] of hairs [n, P, 3] (NaN past each end), and the rows among
+    them of each segment's first and second end (both finite)."""
     live = np.isfinite(hairs).all(axis=2)
     seg = np.flatnonzero((live[:, :-1] & live[:, 1:]).reshape(-1))
-    if len(seg) == 0:
-        return out
-    P = hairs.shape[1]
-    start = seg + seg // (P - 1)                   # a segment's first point, flat
+    start = seg + seg // max(hairs.shape[1] - 1, 1)    # a segment's first point, flat
     flat = live.reshape(-1)
-    where = np.cumsum(flat) - 1                    # a live point's row among the live ones
-    uv, z = cam.project(hairs.reshape(-1, 3)[flat].astype(np.float64), return_depth=True)
-    ia, ib = where[start], where[start + 1]
+    row = np.cumsum(flat) - 1                          # a finite point's row among them
+    return (hairs.reshape(-1, 3)[flat].astype(np.float64), row[start].astype(np.int64),
+            row[start + 1].astype(np.int64))
+
+
+def front_directions(cam, hairs: np.ndarray, height: int, width: int,
+                     segments: tuple | None = None) -> np.ndarray:
+    """rad [H, W]: the image direction of the nearest hair segment drawn at each pixel and
+    its 8 neighbours (NaN: none). hairs [n, P, 3], NaN past each hair's end (segments:
+    hair_segments(hairs), when drawn into several views). A segment is drawn at the pixel
+    of its ends' projections' mean (segments span about a pixel)."""
+    out = np.full((height, width), np.nan)
+    points, ia, ib = segments if segments is not None else hair_segments(hairs)
+    if len(ia) == 0:
+        return out
+    uv, z = cam.project(points, return_depth=True)
     phi = np.arctan2(uv[ib, 1] - uv[ia, 1], uv[ib, 0] - uv[ia, 0])
     zm = 0.5 * (z[ia] + z[ib])
     with np.errstate(invalid="ignore"):
@@ -125,10 +148,11 @@ def front_directions(cam, hairs: np.ndarray, height: int, width: int) -> np.ndar
         ok = np.isfinite(phi) & np.isfinite(zm) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
     pix = v[ok].astype(np.int64) * width + u[ok].astype(np.int64)
     zm, phi = zm[ok], phi[ok]
-    order = np.lexsort((zm, pix))                        # by pixel, nearest first
-    first = order[np.r_[True, np.diff(pix[order]) != 0]]
     depth = np.full(height * width, np.inf)
-    depth[pix[first]], out.reshape(-1)[pix[first]] = zm[first], phi[first]
+    np.minimum.at(depth, pix, zm)
+    near = np.flatnonzero(zm <= depth[pix])              # the nearest at each pixel
+    near = near[np.unique(pix[near], return_index=True)[1]]   # ties: the first segment
+    out.reshape(-1)[pix[near]] = phi[near]
     depth = depth.reshape(height, width)
     pad_d = np.pad(depth, 1, constant_values=np.inf)
     pad_a = np.pad(out, 1, constant_values=np.nan)
@@ -152,17 +176,15 @@ def explained_share(volume: Volume, theta: np.ndarray, points: np.ndarray,
     cams = volume.cameras[:theta.shape[1]]
     H, W = theta.shape[2:]
     agree = np.zeros(seen.shape, bool)
+    segments = hair_segments(hairs)
     for j, cam in enumerate(cams):
         if not seen[:, j].any():
             continue
-        drawn = front_directions(cam, hairs, H, W)
+        drawn = front_directions(cam, hairs, H, W, segments)
         a = cam.project(points)
+        u, v = _pixel(a, W, H)
         with np.errstate(invalid="ignore"):
-            u = np.clip(np.nan_to_num(np.rint(a[:, 0]), nan=-1), 0, W - 1).astype(int)
-            v = np.clip(np.nan_to_num(np.rint(a[:, 1]), nan=-1), 0, H - 1).astype(int)
-        d = np.abs(drawn[v, u] - theta[frame, j, v, u]) % np.pi
-        with np.errstate(invalid="ignore"):
-            agree[:, j] = seen[:, j] & (np.degrees(np.minimum(d, np.pi - d)) <= angle)
+            agree[:, j] = seen[:, j] & (_line_angle(drawn[v, u], theta[frame, j, v, u]) <= angle)
     n = seen.sum(axis=1)
     return np.where(n > 0, agree.sum(axis=1) / np.maximum(n, 1), 0.0)
 
@@ -176,12 +198,12 @@ def explained_hair(volume: Volume, theta: np.ndarray, labels: np.ndarray,
     cams = volume.cameras[:theta.shape[1]]
     H, W = theta.shape[2:]
     hit = total = 0
+    segments = hair_segments(hairs)
     for j, cam in enumerate(cams):
         hair = labels[j, frame] == 2
-        drawn = front_directions(cam, hairs, H, W)[hair]
-        d = np.abs(drawn - theta[frame, j][hair]) % np.pi
+        drawn = front_directions(cam, hairs, H, W, segments)[hair]
         with np.errstate(invalid="ignore"):
-            hit += int((np.degrees(np.minimum(d, np.pi - d)) <= angle).sum())
+            hit += int((_line_angle(drawn, theta[frame, j][hair]) <= angle).sum())
         total += int(hair.sum())
     return hit / total if total else 0.0
 
@@ -204,11 +226,8 @@ def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
         a = cam.project(points)
         b = cam.project(points + SEED_STEP * lines)
         phi = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
-        with np.errstate(invalid="ignore"):
-            u = np.clip(np.nan_to_num(np.rint(a[:, 0]), nan=-1), 0, W - 1).astype(int)
-            v = np.clip(np.nan_to_num(np.rint(a[:, 1]), nan=-1), 0, H - 1).astype(int)
-        d = np.abs(phi - theta[frame, j, v, u]) % np.pi
-        d = np.degrees(np.minimum(d, np.pi - d))
+        u, v = _pixel(a, W, H)
+        d = _line_angle(phi, theta[frame, j, v, u])
         per_view[:, j] = np.where(seen[:, j] & np.isfinite(d), d, np.nan)
     return sorted_quantile(np.sort(per_view, axis=1), quantile, agree)
 
