@@ -80,13 +80,23 @@ class RayEngine:
                 if task.kind == "prepare":
                     self.shared[task.job.index] = arrays
                 events.append(("done", task, out))
-            except self.ray.exceptions.RayActorError as exc:
-                events.append(("died", task, f"actor {w} died: {str(exc).splitlines()[0]}"))
-                self.actors[w] = self._new()
             except self.ray.exceptions.RayTaskError as exc:
                 cause = exc.cause if exc.cause else exc
                 events.append(("fail", task, f"{type(cause).__name__}: {cause}"))
+            except self.ray.exceptions.RayError as exc:
+                # The actor or its worker is gone (died, killed by Ray's memory monitor, its
+                # node lost): a fresh actor takes its place and the batch retries the task.
+                first = str(exc).splitlines()[0] if str(exc) else ""
+                events.append(("died", task, f"actor {w} died: {type(exc).__name__}: {first}"))
+                self._replace(w)
         return events
+
+    def _replace(self, w: int) -> None:
+        try:
+            self.ray.kill(self.actors[w])
+        except Exception:           # already dead, as it usually is
+            pass
+        self.actors[w] = self._new()
 
     def forget(self, job_index: int) -> None:
         self.shared.pop(job_index, None)

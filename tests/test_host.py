@@ -190,3 +190,47 @@ def test_input_errors_are_told_from_transient_ones():
     assert not input_error("MemoryError: ")
     assert not input_error("RuntimeError: clEnqueueNDRangeKernel failed")
     assert not input_error("actor 3 died: ...")
+
+
+def test_a_ray_worker_lost_to_the_memory_monitor_is_replaced_and_its_task_retried():
+    """Ray's memory monitor kills a worker with OutOfMemoryError, neither an actor nor a
+    task error: the engine must report the task 'died' (so the batch retries it) and put a
+    fresh actor in its place, while a task's own exception stays a failure."""
+    ray = pytest.importorskip("ray")
+    from hairocl.host.batch import input_error
+    from hairocl.host.ray_engine import RayEngine
+
+    raised = {"oom": ray.exceptions.OutOfMemoryError("2 worker(s) were killed\nmore"),
+              "lost": ray.exceptions.WorkerCrashedError(),
+              "own": ray.exceptions.RayTaskError("execute", "Traceback ...",
+                                                 ValueError("bad frame")).as_instanceof_cause()}
+    killed, made = [], []
+
+    class FakeRay:
+        exceptions = ray.exceptions
+
+        def wait(self, refs, num_returns, timeout):
+            return refs[:num_returns], refs[num_returns:]
+
+        def get(self, ref):
+            raise raised[ref]
+
+        def kill(self, actor):
+            killed.append(actor)
+
+    eng = RayEngine.__new__(RayEngine)
+    eng.ray, eng.actors, eng.shared = FakeRay(), ["a0", "a1"], {}
+    eng._new = lambda: made.append(f"new{len(made)}") or made[-1]
+    eng.busy = {0: ("task0", "oom", None)}
+    [(status, task, info)] = eng.wait(0.1)
+    assert (status, task) == ("died", "task0")
+    assert info == "actor 0 died: OutOfMemoryError: 2 worker(s) were killed"
+    assert not input_error(info)
+    assert killed == ["a0"] and eng.actors == ["new0", "a1"] and eng.idle() == [0, 1]
+    eng.busy = {1: ("task1", "lost", None)}
+    [(status, _, info)] = eng.wait(0.1)
+    assert status == "died" and info.startswith("actor 1 died: WorkerCrashedError")
+    assert eng.actors == ["new0", "new1"]
+    eng.busy = {0: ("task2", "own", None)}
+    assert eng.wait(0.1) == [("fail", "task2", "ValueError: bad frame")]
+    assert eng.actors == ["new0", "new1"] and len(killed) == 2
