@@ -124,8 +124,11 @@ def info(capture: Path) -> None:
               help="Write the true masks to groundtruth/masks/ instead of masks/ (keying runs).")
 @click.option("--sheet/--no-sheet", default=True, show_default=True,
               help="Also write a contact sheet of frame 0 (OUT/contact_sheet.png).")
+@click.option("--workers", type=click.IntRange(min=1),
+              help="Render processes at a time (default: one per CPU); fewer use less memory.")
 def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed, strand_phase,
-          head_mesh, grooms, units, up, face, follow, look, withhold_masks, sheet) -> None:
+          head_mesh, grooms, units, up, face, follow, look, withhold_masks, sheet,
+          workers) -> None:
     """Make a synthetic capture with ground truth in OUT."""
     import time
     from . import synth as synth_mod
@@ -142,8 +145,8 @@ def synth(out: Path, preset: str, hairs, frames, style, rig, cameras, size, seed
                                       seed=seed, strand_phase=strand_phase,
                                       head_mesh=head_mesh, groom=list(grooms) or None,
                                       units=units, up=up, face=face, follow=follow, look=look,
-                                      withhold_masks=withhold_masks)
-    except ValueError as exc:
+                                      withhold_masks=withhold_masks, workers=workers)
+    except (ValueError, synth_mod.WorkerDied) as exc:
         _fail(str(exc))
     dt = time.perf_counter() - t0
     click.echo(f"synthetic capture written to {path} in {dt:.1f} s")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -182,3 +183,30 @@ def test_render_cut_off_leaves_no_capture(tmp_path, monkeypatch):
     assert len(done) == 1 and not (out / "capture.toml").exists()
     with pytest.raises(CaptureError, match="capture.toml"):
         hairocl.load_capture(out)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="render workers are forked")
+def test_a_killed_render_worker_ends_the_run_with_a_message_not_a_hang(tmp_path, monkeypatch):
+    """The system's OOM killer takes a render worker: make_capture must raise WorkerDied
+    naming the folder and --workers (a multiprocessing.Pool waited forever for its task),
+    and leave no capture.toml; the CLI turns it into one line."""
+    import signal
+    import hairocl.synth as synth
+    real = synth.render_view
+
+    def killed(cam, *args, **kwargs):
+        if cam.name == "cam01":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(cam, *args, **kwargs)
+
+    monkeypatch.setattr(synth, "render_view", killed)
+    out = tmp_path / "cap"
+    with pytest.raises(synth.WorkerDied, match=r"cap: a synth worker process died.*--workers 1"):
+        synth.make_capture(out, "small", progress=False, workers=2, hairs=60, frames=1,
+                           cameras=3, width=80, height=60)
+    assert not (out / "capture.toml").exists()
+    from click.testing import CliRunner
+    from hairocl.cli import main
+    r = CliRunner().invoke(main, ["synth", str(tmp_path / "cli"), "--hairs", "60", "--frames",
+                                  "1", "--cameras", "3", "--size", "80x60", "--workers", "2"])
+    assert r.exit_code == 2 and "error: " in r.output and "worker process died" in r.output

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -146,6 +148,10 @@ def _capture_toml(spec: SynthSpec, head: EllipsoidHead, preset: str) -> str:
             f'cameras = "cameras.json"\n\n# made by hairocl.synth with:\n{fields}\n')
 
 
+class WorkerDied(RuntimeError):
+    """A synth worker process was killed (most often by the system, for memory)."""
+
+
 def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
                  workers: int | None = None, head_mesh=None, **overrides) -> Path:
     """Write a synthetic capture to ``out`` and return its path.
@@ -191,10 +197,9 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
                 look=look)
     jobs = [(j, k) for k in range(spec.frames) for j in range(len(cams))]
     n_workers = workers or min(len(jobs), os.cpu_count() or 1)
-    pool = None
-    if n_workers > 1 and "fork" in mp.get_all_start_methods():
-        pool = mp.get_context("fork").Pool(n_workers)
-    run = pool.imap if pool else map
+    forks = n_workers > 1 and "fork" in mp.get_all_start_methods()
+    pool = _pool(n_workers) if forks else None
+    run = pool.map if pool else map
     bar = None
     try:
         frames = list(run(_animate_job, range(spec.frames)))
@@ -208,30 +213,42 @@ def make_capture(out: str | Path, preset: str = "small", progress: bool = True,
                  root_normals=head.normal(groom.roots), colours=groom.colours,
                  segment_length=np.float64(spec.segment), fps=np.float64(spec.fps))
         if pool:  # the workers were forked before these existed: start fresh ones
-            pool.close()
-            pool.join()
+            pool.shutdown()
         _JOB.update(hvs=hvs, pos=pos)
         if look.photographic:  # a second or two a frame; the render workers fork after it
             _JOB["shadow"] = [_shadow_job(k) for k in range(spec.frames)]
-        if pool:
-            pool = mp.get_context("fork").Pool(n_workers)
+        pool = _pool(n_workers) if forks else None
         if progress:
             from ..progress import bar as progress_bar
             bar = progress_bar(total=len(jobs), desc="synth: render", unit="img")
-        for _ in (pool.imap_unordered(_render_job, jobs, chunksize=1) if pool
-                  else map(_render_job, jobs)):
+        done = (as_completed([pool.submit(_render_job, job) for job in jobs]) if pool
+                else (_render_job(job) for job in jobs))
+        for f in done:
+            if pool:
+                f.result()
             if bar:
                 bar.update()
         # the manifest last: a render cut off leaves a folder no loader takes for a capture
         atomic_write_text(out / "capture.toml", _capture_toml(spec, head, preset))
+    except BrokenProcessPool:
+        raise WorkerDied(
+            f"{out}: a synth worker process died (killed by the system, most often for "
+            f"memory: {len(cams)} views of {spec.width}x{spec.height}, {n_workers} at a "
+            f"time); the folder is left without capture.toml. Rerun with fewer workers "
+            f"(hairocl synth --workers 1), views or pixels") from None
     finally:
         if bar:
             bar.close()
         if pool:
-            pool.close()
-            pool.join()
+            pool.shutdown(cancel_futures=True)
         _JOB.clear()
     return out
+
+
+def _pool(n: int) -> ProcessPoolExecutor:
+    """Forked workers that see _JOB as it is now; one that dies raises BrokenProcessPool in
+    the parent instead of leaving its task, and the render, waiting forever."""
+    return ProcessPoolExecutor(n, mp_context=mp.get_context("fork"))
 
 
 def with_true_masks(path: str | Path) -> Path:
