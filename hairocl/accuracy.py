@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .capture import Capture
+from .orientation import angle_error_deg
 
 
 def true_orientation(capture: Capture, j: int, k: int) -> np.ndarray:
@@ -129,12 +130,6 @@ def seen_twice(capture: Capture, points: np.ndarray, k: int,
     in_masks = seen_by_masks(capture, points, k, in_view)
     seen = seen_by_views(capture, points, k, in_masks, in_view=in_view)
     return in_masks.sum(axis=1) >= cameras, seen.sum(axis=1) >= cameras
-
-
-def angle_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Undirected line-angle difference in degrees, in [0, 90]."""
-    d = np.abs(a - b) % np.pi
-    return np.degrees(np.minimum(d, np.pi - d))
 
 
 def orientation_error(capture: Capture, theta: np.ndarray, confidence: np.ndarray,

@@ -32,6 +32,13 @@ LX, LY, PX, RY = 8, 8, 16, 1  # measured best on PoCL (2-core AVX-512 CPU); GPUs
 QUADRATURE = 2048  # angular samples for the harmonic coefficients a_m(r)
 
 
+def angle_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Undirected line-angle difference in degrees, in [0, 90] (a, b: rad; a line has no
+    sign). Shared by the seeds' tests against the maps and by the accuracy measures."""
+    d = np.abs(a - b) % np.pi
+    return np.degrees(np.minimum(d, np.pi - d))
+
+
 @dataclass(frozen=True)
 class FilterBank:
     """One scale of the bank: taps inside the support disc and their basis weights."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import Config
+from .orientation import angle_error_deg
 from .roots import Roots
 from .volume import Volume, pixel_metres
 
@@ -112,12 +113,6 @@ def _pixel(uv: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndar
     return u, v
 
 
-def _line_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """deg: the angle between image lines at directions a and b (rad; a line has no sign)."""
-    d = np.abs(a - b) % np.pi
-    return np.degrees(np.minimum(d, np.pi - d))
-
-
 def hair_segments(hairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The finite points [k, 3] of hairs [n, P, 3] (NaN past each end), and the rows among
     them of each segment's first and second end (both finite)."""
@@ -159,6 +154,8 @@ def front_directions(cam, hairs: np.ndarray, height: int, width: int,
     best_d, best_a = depth.copy(), out.copy()
     for dv in (0, 1, 2):
         for du in (0, 1, 2):
+            if dv == du == 1:                            # the pixel itself: already there
+                continue
             d = pad_d[dv:dv + height, du:du + width]
             nearer = d < best_d
             best_d = np.where(nearer, d, best_d)
@@ -184,7 +181,7 @@ def explained_share(volume: Volume, theta: np.ndarray, points: np.ndarray,
         a = cam.project(points)
         u, v = _pixel(a, W, H)
         with np.errstate(invalid="ignore"):
-            agree[:, j] = seen[:, j] & (_line_angle(drawn[v, u], theta[frame, j, v, u]) <= angle)
+            agree[:, j] = seen[:, j] & (angle_error_deg(drawn[v, u], theta[frame, j, v, u]) <= angle)
     n = seen.sum(axis=1)
     return np.where(n > 0, agree.sum(axis=1) / np.maximum(n, 1), 0.0)
 
@@ -203,7 +200,7 @@ def explained_hair(volume: Volume, theta: np.ndarray, labels: np.ndarray,
         hair = labels[j, frame] == 2
         drawn = front_directions(cam, hairs, H, W, segments)[hair]
         with np.errstate(invalid="ignore"):
-            hit += int((_line_angle(drawn, theta[frame, j][hair]) <= angle).sum())
+            hit += int((angle_error_deg(drawn, theta[frame, j][hair]) <= angle).sum())
         total += int(hair.sum())
     return hit / total if total else 0.0
 
@@ -227,7 +224,7 @@ def line_disagreement(volume: Volume, theta: np.ndarray, points: np.ndarray,
         b = cam.project(points + SEED_STEP * lines)
         phi = np.arctan2(b[:, 1] - a[:, 1], b[:, 0] - a[:, 0])
         u, v = _pixel(a, W, H)
-        d = _line_angle(phi, theta[frame, j, v, u])
+        d = angle_error_deg(phi, theta[frame, j, v, u])
         per_view[:, j] = np.where(seen[:, j] & np.isfinite(d), d, np.nan)
     return sorted_quantile(np.sort(per_view, axis=1), quantile, agree)
 
