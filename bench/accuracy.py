@@ -133,6 +133,7 @@ def orientation_error(capture, theta: np.ndarray, conf: np.ndarray, cameras=(0, 
                       ) -> tuple[float, float]:
     """Median 2D orientation error (deg) of frame 0's maps against the front-most true
     segment, over true hair pixels of a few cameras; and over the more confident half."""
+    from hairocl.orientation import angle_error_deg
     G = capture.groundtruth()["positions"][:, 0].astype(np.float64)
     errs, confs = [], []
     for j in cameras:
@@ -142,8 +143,7 @@ def orientation_error(capture, theta: np.ndarray, conf: np.ndarray, cameras=(0, 
         t = true_orientation(cam, G)
         hair = capture.mask(j, 0) == 2
         ok = hair & np.isfinite(t)
-        d = np.abs(theta[0, j][ok] - t[ok])
-        errs.append(np.degrees(np.minimum(d, np.pi - d)))
+        errs.append(angle_error_deg(theta[0, j][ok], t[ok]))
         confs.append(conf[0, j][ok])
     e, c = np.concatenate(errs), np.concatenate(confs)
     if not len(e):

@@ -22,11 +22,6 @@ def _devices():
     return gpu, cpu
 
 
-def _angle_deg(a, b):
-    d = np.abs(a - b) % np.pi
-    return np.degrees(np.minimum(d, np.pi - d))
-
-
 def check(gpu, cpu, work: Path) -> dict:
     """Maps, volume and strands of the small preset on both devices."""
     import hairocl
@@ -45,7 +40,8 @@ def check(gpu, cpu, work: Path) -> dict:
         arrays[name] += (s, hairocl.evaluate(s, cap))
     (_, tg, cg, vg, rg, sg, eg), (_, tc, cc, vc, rc, sc, ec) = arrays["gpu"], arrays["pocl"]
     conf = cc > np.percentile(cc[cc > 0], 50)
-    ang = _angle_deg(tg[conf], tc[conf])
+    from hairocl.orientation import angle_error_deg
+    ang = angle_error_deg(tg[conf], tc[conf])
     res["orientation_angle_diff_deg_p50_p99"] = [float(np.median(ang)), float(np.percentile(ang, 99))]
     res["confidence_rel_diff_p99"] = float(np.percentile(np.abs(cg - cc)[conf] / cc[conf], 99))
     res["occupancy_agreement"] = float(np.mean(vg.occupancy == vc.occupancy))

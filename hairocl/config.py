@@ -452,16 +452,18 @@ class GrowthConfig:
                                            "grown by this (as growth.hair_stop_reach does a "
                                            "tip's; 0, the default: the labels as keyed; "
                                            "2 mm until the seventh stop of 2026-12-21)", lo=0.0)
-    seed_pixel: float = _p(1.5e-3, "m", "a view counts for a seed (the two that see it, the "
-                                        "label and line tests) only where one of its pixels "
-                                        "spans at most this at the seed. A cautious stand-in: "
-                                        "it keeps the small preset (2.0-2.1 mm a pixel, whose "
-                                        "seeds lie a median 18.5 mm off the hair and cost F1 "
-                                        "0.056) as it was, and gives up ratboy's +0.035 "
-                                        "(1.9-2.5 mm) and fibermesh's +0.055 at 320x240 "
-                                        "(1.9-2.0 mm). The quick and paper rigs span 0.73-1.0 "
-                                        "mm; 0: every view counts; docs/DECISIONS.md, 'Seeds "
-                                        "on seen hair'", lo=0.0)
+    seed_pixel: float = _p(0.0, "m", "a view counts for a seed (the two that see it, the "
+                                     "label and line tests) only where one of its pixels "
+                                     "spans at most this at the seed (0, the default: every "
+                                     "view counts). 1.5 mm until the fifth session of "
+                                     "2026-12-25, a stand-in that kept the small preset's "
+                                     "seeds (2.0-2.1 mm a pixel; they cost F1 0.056 then) "
+                                     "out and with them ratboy's (1.9-2.5 mm); since the "
+                                     "roots' hairs' veto (growth.seed_explained) the small "
+                                     "preset keeps 19 seeded hairs at 0 and moves 0.757 -> "
+                                     "0.756, and ratboy on the dev rig gains 0.083 -> 0.151 "
+                                     "(docs/DECISIONS.md, 'Seeds from coarse views')",
+                           lo=0.0)
     seed_scalp: float = _p(5e-3, "m", "a seed lies at least this far from the scalp (a root's "
                                       "hair starts there)", lo=0.0)
     seed_min_length: float = _p(10e-3, "m", "a seeded hair shorter than this is dropped", lo=0.0)

@@ -86,8 +86,7 @@ def cell_share(points: np.ndarray, passed: np.ndarray, origin: np.ndarray,
 
 def views(volume: Volume, points: np.ndarray, frame: int, cameras: int, cfg) -> np.ndarray:
     """bool [n, C]: the cameras that see each point with a pixel there of at most
-    growth.seed_pixel (0: any). A cautious stand-in for a test of the hull's fit: it keeps
-    the small preset's loose hull unseeded (docs/DECISIONS.md, 'Seeds on seen hair')."""
+    growth.seed_pixel (0, the default: any; docs/DECISIONS.md, 'Seeds from coarse views')."""
     seen = volume.visible(points, frame)[:, :cameras]
     if cfg.seed_pixel > 0:
         seen &= pixel_metres(volume.cameras[:cameras], points) <= cfg.seed_pixel
@@ -247,25 +246,23 @@ def sorted_quantile(rows: np.ndarray, quantile: float, first: int = 0) -> np.nda
 
 
 def find_seeds(volume: Volume, labels: np.ndarray, theta: np.ndarray, observer,
-               kept: np.ndarray, config: Config, hairs: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               hairs: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
     """Seed points [n, 3] and their observed lines [n, 3] (frame 0): see the module.
 
-    kept: the roots' hairs' points of frame 0 [m, 3] (NaN rows ignored); hairs: the same
-    hairs as polylines [R, P, 3] (NaN past each end) for growth.seed_explained (None: that
-    test is off); labels: [C, F, H, W] with hair grown by growth.seed_hair_reach, as the
-    hair-label test reads them."""
+    hairs: the roots' hairs of frame 0 as polylines [R, P, 3] (NaN past each end), for the
+    cover test and growth.seed_explained; labels: [C, F, H, W] with hair grown by
+    growth.seed_hair_reach, as the hair-label test reads them."""
     cfg = config.growth
     F, C = volume.occupancy.shape[0], theta.shape[1]
     pts = candidates(volume, cfg)
-    pts = pts[~covered(pts, kept, cfg.seed_cover)]
+    pts = pts[~covered(pts, hairs.reshape(-1, 3), cfg.seed_cover)]
     seen0 = views(volume, pts, 0, C, cfg)
     ok = seen0.sum(axis=1) >= SEED_VIEWS
     for k in range(F):
         seen = seen0[ok] if k == 0 else views(volume, pts[ok], k, C, cfg)
         ok[ok] = hair_share(volume, labels, pts[ok], k, seen) >= cfg.seed_hair_share
     pts, seen0 = pts[ok], seen0[ok]
-    if cfg.seed_explained > 0 and hairs is not None and len(pts):
+    if cfg.seed_explained > 0 and len(pts):
         ok = explained_share(volume, theta, pts, hairs, seen0,
                              cfg.seed_explained_angle) < cfg.seed_explained
         pts, seen0 = pts[ok], seen0[ok]
@@ -340,8 +337,7 @@ def seeded_hairs(volume: Volume, theta: np.ndarray, confidence: np.ndarray,
     grown = past_count_nan(pos[:, :1], np.where(count >= 2, count, 0))   # frame 0's hairs
     machinery = machinery or growth_machinery(volume, theta, confidence, config, device, flow)
     lab = hair_reach(labels, reach_pixels(volume, cfg.seed_hair_reach))
-    pts, lines = find_seeds(volume, lab, theta, machinery[0], grown.reshape(-1, 3), config,
-                            hairs=grown[:, 0])
+    pts, lines = find_seeds(volume, lab, theta, machinery[0], grown[:, 0], config)
     log(f"seeds: {len(pts)} on seen hair no root's hair reached")
     if len(pts) == 0:
         return pos, count, stop

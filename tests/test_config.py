@@ -35,7 +35,8 @@ def test_paper_defaults():
     assert c.growth.tangent_views == 0       # off: measured, not yet a default (DECISIONS)
     assert c.growth.hair_stop_window == 1.6e-3   # two failed votes in a row (DECISIONS)
     assert c.growth.seed_spacing == 0.004   # seeds on seen hair (DECISIONS)
-    assert c.growth.seed_pixel == 1.5e-3     # ... only from views that resolve them
+    assert c.growth.seed_pixel == 0.0        # ... from every view that sees them (DECISIONS,
+                                             # "Seeds from coarse views")
     # ... drawn 0.5-9 mm inside the hull, the best of each cube, hair in every view that
     # sees it on the labels as keyed (DECISIONS, "Seeds on seen hair")
     assert (c.growth.seed_depth, c.growth.seed_pick, c.growth.seed_cell_share) == (9e-3, "best", 0.0)

@@ -82,7 +82,10 @@ def test_default_reconstruction_is_accurate(small_capture_dir):
     length 1.12, jitter 0.51 mm. It gained 0.06 F1 on average over 13 captures of
     third-party and built-in grooms filmed for 4 frames (fibermesh +0.24, the ponytail
     +0.21), so once more the precision floor moves down (0.65 -> 0.64) and the recall floor
-    up (0.85 -> 0.88); F1's stays (docs/DECISIONS.md, "Noise removal off by default")."""
+    up (0.85 -> 0.88); F1's stays (docs/DECISIONS.md, "Noise removal off by default").
+    Every view counting for a seed (growth.seed_pixel = 0, fifth session of 2026-12-25;
+    19 seeded hairs, none before): P 0.647, R 0.909, F1 0.756, length 1.12, jitter
+    0.51 mm: the floors stay (docs/DECISIONS.md, "Seeds from coarse views")."""
     cap = hairocl.load_capture(small_capture_dir)
     s = hairocl.reconstruct(cap, device=DEVICE, progress=False)
     m = hairocl.evaluate(s, cap)

@@ -9,8 +9,8 @@ import pytest
 
 import hairocl
 from hairocl.cameras import look_at
-from hairocl.seeds import (cell_share, covered, explained_share, front_directions, join_halves,
-                           line_disagreement, one_per_cell, sorted_quantile, views)
+from hairocl.seeds import (cell_share, covered, explained_hair, explained_share, front_directions,
+                           join_halves, line_disagreement, one_per_cell, sorted_quantile, views)
 from hairocl.volume import pixel_metres
 from devices import DEVICE
 
@@ -158,9 +158,10 @@ def test_a_view_counts_for_a_seed_only_where_it_resolves_it(small_capture_dir):
     assert (size > 1.5e-3).all()                                 # the small preset: ~2 mm
 
     vol = _Scalp(cap.cameras)
-    cfg = hairocl.Config().growth
-    assert not views(vol, p, 0, len(cap.cameras), cfg).any()
-    loose = hairocl.Config().with_overrides(["growth.seed_pixel=0"]).growth
+    strict = hairocl.Config().with_overrides(["growth.seed_pixel=0.0015"]).growth
+    assert not views(vol, p, 0, len(cap.cameras), strict).any()
+    loose = hairocl.Config().growth                              # 0, the default: every view
+    assert loose.seed_pixel == 0
     assert views(vol, p, 0, len(cap.cameras), loose).all()
 
 
@@ -170,7 +171,7 @@ def seeded(small_capture_dir):
     cap = hairocl.load_capture(small_capture_dir)
     fast = ["roots.count=600", "growth.max_length=0.04"]
     runs = []
-    for extra in ([], ["growth.seed_spacing=0.012", "growth.seed_pixel=0"]):
+    for extra in (["growth.seed_spacing=0"], ["growth.seed_spacing=0.012"]):
         pl = Pipeline(cap, hairocl.Config().with_overrides(fast + extra), DEVICE)
         p = pl.prepare()
         g = pl.grow(p)
@@ -210,8 +211,7 @@ def test_merged_ranges_get_the_seeded_hairs_one_run_grows(seeded, tmp_path):
     from hairocl.pipeline import Pipeline
     cap, (_, (_, g1, _)) = seeded
     cfg = hairocl.Config().with_overrides(["roots.count=600", "growth.max_length=0.04",
-                                           "growth.seed_spacing=0.012",
-                                           "growth.seed_pixel=0"])
+                                           "growth.seed_spacing=0.012"])
     with Pipeline(cap, cfg, DEVICE, out=tmp_path / "out") as pl:
         p = pl.prepare()
         R = len(p.roots)
@@ -230,21 +230,21 @@ def test_a_seed_is_hair_in_every_view_that_sees_it(seeded):
     from hairocl.seeds import find_seeds
     from hairocl.strands import growth_machinery
     _, ((p, _, _), _) = seeded
-    base = ["growth.seed_spacing=0.012", "growth.seed_pixel=0"]
+    base = ["growth.seed_spacing=0.012"]
     cfg = hairocl.Config().with_overrides(base)
     assert (cfg.growth.seed_hair_share, cfg.growth.seed_hair_reach) == (1.0, 0.0)
     observer = growth_machinery(p.volume, p.theta, p.confidence, cfg, DEVICE)[0]
-    kept = np.full((1, 3), np.nan)                     # no root's hair: every candidate is open
-    pts, _ = find_seeds(p.volume, p.labels, p.theta, observer, kept, cfg)
+    none = np.full((1, 2, 3), np.nan)                  # no root's hair: every candidate is open
+    pts, _ = find_seeds(p.volume, p.labels, p.theta, observer, none, cfg)
     assert len(pts) > 0
     seen0 = views(p.volume, pts, 0, p.theta.shape[1], cfg.growth)
     j = int(np.argmax(seen0.sum(axis=0)))               # the view that sees the most seeds
     skin = p.labels.copy()
     skin[j][skin[j] == 2] = 1                          # that view keys no hair at all
-    pts2, _ = find_seeds(p.volume, skin, p.theta, observer, kept, cfg)
+    pts2, _ = find_seeds(p.volume, skin, p.theta, observer, none, cfg)
     assert not views(p.volume, pts2, 0, p.theta.shape[1], cfg.growth)[:, j].any()
     half = hairocl.Config().with_overrides(base + ["growth.seed_hair_share=0.5"])
-    pts3, _ = find_seeds(p.volume, skin, p.theta, observer, kept, half)
+    pts3, _ = find_seeds(p.volume, skin, p.theta, observer, none, half)
     assert views(p.volume, pts3, 0, p.theta.shape[1], half.growth)[:, j].any()
 
 
@@ -311,3 +311,27 @@ def test_explained_share_counts_the_views_whose_map_runs_along_the_drawn_hair():
     seen[0, 2] = False                                # the view that disagrees does not see it
     assert np.allclose(explained_share(vol, theta, points, hairs, seen, angle=20.0), [1, 0])
     assert np.allclose(explained_share(vol, theta, points, hairs[:, :0], seen, 20.0), [0, 0])
+
+
+def test_explained_hair_is_the_share_of_hair_pixels_the_drawn_hairs_run_along():
+    """Per capture: of the pixels labelled hair, those where the drawn hair runs along the
+    map. The hair's own pixels in two views of three (the third's map is across it) count;
+    a patch labelled hair that no hair is drawn over never does; no hair labelled gives 0."""
+    cams = [look_at(f"c{j}", [0.05 * (j - 1), 0.02 * j, 1.0], [0, 0, 0], [0, 1, 0], 64, 48,
+                    focal=100.0) for j in range(3)]
+    hairs = _hair([-0.2, 0.01, 0.0], [0.2, -0.01, 0.0])[None]
+    theta = np.zeros((1, 3, 48, 64))
+    labels = np.zeros((3, 1, 48, 64), np.uint8)
+    on_hair = []
+    for j, cam in enumerate(cams):
+        drawn = front_directions(cam, hairs, 48, 64)
+        theta[0, j] = np.where(np.isfinite(drawn), drawn, 0.0) + (np.pi / 2 if j == 2 else 0.0)
+        labels[j, 0][np.isfinite(drawn)] = 2
+        labels[j, 0, :4, :4] = 2                        # hair no drawn hair explains
+        on_hair.append(int(np.isfinite(drawn).sum()))
+    vol = _Scalp(cams)
+    total = sum(on_hair) + 3 * 16
+    assert explained_hair(vol, theta, labels, hairs, 20.0) == pytest.approx(
+        (on_hair[0] + on_hair[1]) / total)
+    assert explained_hair(vol, theta, labels, hairs, 91.0) == pytest.approx(sum(on_hair) / total)
+    assert explained_hair(vol, theta, np.zeros_like(labels), hairs, 20.0) == 0.0
