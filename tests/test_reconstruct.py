@@ -107,14 +107,19 @@ def test_batches_do_not_change_the_result(result):
 
 
 def test_roots_stay_on_the_scalp_in_every_frame(result):
-    """Every hair's first point lies on the capture's scalp mesh, in every frame (the same
-    point: roots are fixed to the scalp), not merely equal across frames."""
+    """Every hair grown from a root has its first point on the capture's scalp mesh, in
+    every frame (the same point: roots are fixed to the scalp), not merely equal across
+    frames. A hair grown from a seed (root_index past the roots: hairocl.seeds; this run
+    has some since growth.seed_pixel = 0) starts at its end nearer the scalp, which need
+    not be on it."""
     cap, s = result
-    roots = s.positions[:, :, 0].reshape(-1, 3).astype(np.float64)
+    rooted = s.root_index < s.report["roots"]
+    assert rooted.sum() > 100
+    roots = s.positions[rooted, :, 0].reshape(-1, 3).astype(np.float64)
     assert np.all(np.isfinite(roots))
     _, dist, _ = cap.scalp.nearest.on_surface(roots)
     assert dist.max() < 1e-5, dist.max()                   # on the mesh (float32 positions)
-    assert np.allclose(s.positions[:, :, 0], s.positions[:, :1, 0])
+    assert np.allclose(s.positions[rooted, :, 0], s.positions[rooted, :1, 0])
     # and the test can fail: a hair's first point lifted 1 mm off the scalp is noticed
     lifted = roots + 1e-3 * cap.scalp.face_normals[cap.scalp.nearest.on_surface(roots)[2]]
     assert cap.scalp.nearest.on_surface(lifted)[1].min() > 5e-4
