@@ -19,7 +19,11 @@ import pytest
 import hairocl
 from devices import DEVICE
 
-SETTINGS = ["roots.count=300", "growth.max_length=0.05", "run.previews=false"]
+# growth.seed_spacing=0: at a few hundred roots most of the small preset's hair is no root's, and
+# seeds would grow most hairs and most of the time (they are tested in test_seeds.py and
+# test_reconstruct.py)
+SETTINGS = ["roots.count=300", "growth.max_length=0.05", "run.previews=false",
+            "growth.seed_spacing=0"]
 
 
 @pytest.fixture(scope="module")

@@ -59,7 +59,7 @@ def test_reconstruct_with_the_flow_term(small_capture_dir, tmp_path):
     """E_F on: the flow is computed once, kept beside the maps, and changes the hairs."""
     cap = hairocl.load_capture(small_capture_dir)
     fast = ["roots.count=300", "growth.max_length=0.04", "run.formats=data",
-            "run.previews=false"]
+            "run.previews=false", "growth.seed_spacing=0"]     # seeds: test_seeds.py
     on = hairocl.Config().with_overrides(fast + ["growth.alpha5=0.1"])
     out = tmp_path / "out"
     s = hairocl.reconstruct(cap, on, DEVICE, progress=False, out=out)

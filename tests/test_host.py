@@ -18,8 +18,11 @@ from devices import DEVICE
 
 # E_F on (growth.alpha5): a spread capture's grow tasks must get the prepare task's
 # optical flow (from OUT/stages, or Ray's object store) to match a single run
+# growth.seed_spacing=0: at a few hundred roots most of the small preset's hair is no root's, and
+# seeds would grow most hairs and most of the time (they are tested in test_seeds.py and
+# test_reconstruct.py)
 SET = {"roots.count": 400, "growth.max_length": 0.1, "run.animation": "none",
-       "growth.alpha5": 0.1}
+       "growth.alpha5": 0.1, "growth.seed_spacing": 0}
 
 
 def _manifest(folder: Path, entries: list[dict], retries: int = 1) -> Path:

@@ -24,8 +24,11 @@ from reference_hair import read_hair, read_ply_polylines
 from devices import DEVICE
 
 # noise.remove: the export tests re-threshold what removal took away
+# growth.seed_spacing=0: at a few hundred roots most of the small preset's hair is no root's, and
+# seeds would grow most hairs and most of the time (they are tested in test_seeds.py and
+# test_reconstruct.py)
 SETTINGS = ["roots.count=600", "growth.max_length=0.3", "run.checkpoint_seconds=0.05",
-            "noise.remove=true"]
+            "noise.remove=true", "growth.seed_spacing=0"]
 
 
 def _config(extra=()):

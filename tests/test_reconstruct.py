@@ -508,7 +508,7 @@ def test_cli_reconstruct_and_evaluate(small_capture_dir, tmp_path):
     from hairocl.cli import main
     out = tmp_path / "out"
     args = ["reconstruct", str(small_capture_dir), str(out), "--device", DEVICE]
-    for o in FAST:
+    for o in FAST + ["growth.seed_spacing=0"]:        # seeds: test_seeds.py
         args += ["--set", o.replace("roots.count=600", "roots.count=300")]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
