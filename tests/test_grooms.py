@@ -4,6 +4,7 @@ and the photographic renderer's coverage."""
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -166,3 +167,43 @@ def test_coverage_conserves_a_strands_projected_area():
     want = length_px * float(_width_px(cam, np.array([depth]), width)[0])
     assert cov.sum() == pytest.approx(want, rel=1e-3)
     assert cov.max() < 0.5                             # far under a pixel: partial coverage
+
+
+def _obj_groom(path, roots: np.ndarray) -> Path:
+    """Straight 6 cm strands out of a 9 cm head (cm), as OBJ polylines, root first."""
+    lines, base = [], 1
+    for r in roots:
+        lines += [f"v {a} {b} {c}" for a, b, c in (r + r / 9 * t for t in np.linspace(0, 6, 8))]
+        lines.append("l " + " ".join(str(base + i) for i in range(8)))
+        base += 8
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_head_mesh_cut_to_the_hair_says_so(tmp_path):
+    """A body far larger than the hair is kept only near the hair's box (placed._near_hair);
+    the placement warns with the mesh's name and how many triangles it left out, and a head
+    that lies wholly near the hair is kept whole, with no warning."""
+    import trimesh
+    import warnings
+    d = np.random.default_rng(1).normal(size=(40, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    top = d * np.sign(d[:, 1:2]) * 9.0                # the upper half only, y up
+    head = trimesh.creation.icosphere(3, radius=9.0)
+    body = trimesh.creation.box((30.0, 60.0, 20.0))
+    body.apply_translation([0.0, -45.0, 0.0])         # a torso well below the hair
+    whole = trimesh.util.concatenate([head, body])
+    (tmp_path / "body.obj").write_bytes(whole.export(file_type="obj").encode())
+    (tmp_path / "head.obj").write_bytes(head.export(file_type="obj").encode())
+    groom = _obj_groom(tmp_path / "top.obj", top)
+    with pytest.warns(UserWarning, match=r"body\.obj: \d+ of 1292 triangles") as rec:
+        placed = place_groom([groom], tmp_path / "body.obj", units="cm", up="+y", face="+z")
+    msg = next(str(w.message) for w in rec if "triangles" in str(w.message))
+    n = int(msg.split(": ")[1].split()[0])
+    assert len(placed.head.mesh().faces) == 1292 - n and n >= 12          # the box at least
+    around = _obj_groom(tmp_path / "around.obj", d * 9.0)   # hair all round: the box holds it
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        placed = place_groom([around], tmp_path / "head.obj", units="cm", up="+y", face="+z")
+    assert not [w for w in rec if "triangles" in str(w.message)]
+    assert len(placed.head.mesh().faces) == len(head.faces)

@@ -20,6 +20,8 @@ from .groom import Groom
 from .head import EllipsoidHead, MeshHead
 from .readers import Curves, GroomError, read_groom, read_head
 
+NEAR_HAIR = 0.03    # (m) a head or body mesh is kept this far around the hair's box (_near_hair)
+
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 WORLD_CENTRE = np.array([0.0, 0.0, 1.6])   # the synthetic head's centre
 FOLLOW_RADIUS = 4e-3                        # m: follow hairs lie within this of their guide's root
@@ -172,7 +174,14 @@ def place_groom(files: list[str | Path], head_mesh: str | Path | None = None,
     strands = [s + shift for s in strands]
     if mesh is not None:
         mesh.vertices = np.asarray(mesh.vertices) + shift
-        head = MeshHead(_near_hair(mesh, strands))
+        near = _near_hair(mesh, strands)
+        cut = len(mesh.faces) - len(near.faces)
+        if cut:
+            warnings.warn(f"{head_mesh}: {cut} of {len(mesh.faces)} triangles lie over "
+                          f"{NEAR_HAIR * 100:g} cm outside the hair's box and are left out of "
+                          f"the render and of scalp.obj: the views show the mesh cut there",
+                          stacklevel=2)
+        head = MeshHead(near)
     else:
         head = None
     flipped = 0
@@ -192,7 +201,7 @@ def place_groom(files: list[str | Path], head_mesh: str | Path | None = None,
     return PlacedGroom(strands, head, flipped, dropped, guides)
 
 
-def _near_hair(mesh, strands: list[np.ndarray], margin: float = 0.03):
+def _near_hair(mesh, strands: list[np.ndarray], margin: float = NEAR_HAIR):
     """The part of a head (or body) mesh within ``margin`` of the hair's box: what the
     strands can touch and the cameras see, so a whole body does not cost a fine grid."""
     pts = np.concatenate(strands)
