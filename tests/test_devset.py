@@ -46,12 +46,13 @@ def ruby_capture(tmp_path_factory):
     if not (RUBY / "ruby_head.obj").is_file():
         pytest.skip(f"no dev set at {DEVSET}")
     out = tmp_path_factory.mktemp("devset") / "ruby"
-    hairocl.synth.make_capture(
-        out, "small", groom=[RUBY / "ruby_long_hair_16_guide.tfx",
-                             RUBY / "ruby_short_hair_16_guide.tfx"],
-        head_mesh=RUBY / "ruby_head.obj", units="0.002", up="+y", face="+z", follow=0,
-        look="studio", cameras=4, width=320, height=240, frames=2, seed=3,
-        withhold_masks=True, progress=False)
+    with pytest.warns(UserWarning, match="ruby_head.obj: 11539 of 34831 triangles"):  # the bust
+        hairocl.synth.make_capture(
+            out, "small", groom=[RUBY / "ruby_long_hair_16_guide.tfx",
+                                 RUBY / "ruby_short_hair_16_guide.tfx"],
+            head_mesh=RUBY / "ruby_head.obj", units="0.002", up="+y", face="+z", follow=0,
+            look="studio", cameras=4, width=320, height=240, frames=2, seed=3,
+            withhold_masks=True, progress=False)
     return out
 
 
