@@ -11,7 +11,7 @@ import pytest
 
 from hairocl.export import hair_bytes, ply_bytes
 from hairocl.synth.readers import GroomError, read_groom, read_head
-from hairocl.synth.placed import place_groom
+from hairocl.synth.placed import axis, place_groom, world_rotation
 
 
 def _strands(seed: int = 0, n: int = 7) -> list[np.ndarray]:
@@ -181,9 +181,10 @@ def _obj_groom(path, roots: np.ndarray) -> Path:
 
 
 def test_a_head_mesh_cut_to_the_hair_says_so(tmp_path):
-    """A body far larger than the hair is kept only near the hair's box (placed._near_hair);
-    the placement warns with the mesh's name and how many triangles it left out, and a head
-    that lies wholly near the hair is kept whole, with no warning."""
+    """A body far larger than the hair is kept only near the hair's box (placed._near_hair)
+    for collisions and scalp.obj, but the views see all of it; the placement warns with
+    the mesh's name and how many triangles it left out, and a head that lies wholly near
+    the hair is kept whole, with no warning."""
     import trimesh
     import warnings
     d = np.random.default_rng(1).normal(size=(40, 3))
@@ -201,6 +202,18 @@ def test_a_head_mesh_cut_to_the_hair_says_so(tmp_path):
     msg = next(str(w.message) for w in rec if "triangles" in str(w.message))
     n = int(msg.split(": ")[1].split()[0])
     assert len(placed.head.mesh().faces) == 1292 - n and n >= 12          # the box at least
+    # the torso, left out of the cut mesh, still stands in front of a camera and hides
+    # what lies behind it: a ray from 1 m in front (the face is -y) meets its front 10 cm
+    # before its centre
+    R = world_rotation(axis("+y"), axis("+z"))
+    shift = placed.strands[0][0] - (top[0] * 0.01) @ R.T
+    centre = (np.array([0.0, -45.0, 0.0]) * 0.01) @ R.T + shift
+    eye, ray = centre - [0.0, 1.0, 0.0], np.array([[0.0, 1.0, 0.0]])
+    t, nrm = placed.head.hit(eye, ray)
+    assert t[0] == pytest.approx(0.9, abs=1e-6) and nrm[0] @ ray[0] < -0.9
+    assert np.isinf(placed.head.ray_hit(eye, ray)[0])              # not in the cut mesh
+    assert placed.head.occluded(eye, (centre + [0.0, 0.2, 0.0])[None])[0]
+    assert not placed.head.occluded(eye, (centre - [0.0, 0.2, 0.0])[None])[0]
     around = _obj_groom(tmp_path / "around.obj", d * 9.0)   # hair all round: the box holds it
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")

@@ -108,13 +108,16 @@ class MeshHead(EllipsoidHead):
 
     Collisions read a signed-distance grid (voxelized mesh, exact EDT both ways, 1.5 mm);
     ray casts (depth, occlusion, roots) use embree through trimesh. The scalp region rule
-    is the ellipsoid head's, about the mesh's bounding-box centre.
+    is the ellipsoid head's, about the mesh's bounding-box centre. ``shown``: the mesh the
+    cameras see, when it is more than ``mesh`` (a whole body, of which ``mesh`` is the part
+    near the hair that collisions and the capture's scalp.obj use); the views' depth, shade
+    and occlusion read it.
     """
 
     PITCH = 1.5e-3  # m, signed-distance grid spacing (coarser for a large mesh, below)
     MAX_VOXELS = 12e6  # a whole body at 1.5 mm would need 60 M voxels and gigabytes
 
-    def __init__(self, mesh, face=(0.0, -1.0, 0.0), up=(0.0, 0.0, 1.0)):
+    def __init__(self, mesh, face=(0.0, -1.0, 0.0), up=(0.0, 0.0, 1.0), shown=None):
         import trimesh
         from scipy import ndimage
         if not isinstance(mesh, trimesh.Trimesh):
@@ -122,6 +125,7 @@ class MeshHead(EllipsoidHead):
         if len(mesh.faces) == 0:
             raise ValueError("head mesh has no faces")
         self._mesh = mesh
+        self._shown = mesh if shown is None else shown
         lo, hi = mesh.bounds
         super().__init__(centre=(lo + hi) / 2, radii=(hi - lo) / 2,
                          face=np.asarray(face, float), up=np.asarray(up, float))
@@ -169,30 +173,39 @@ class MeshHead(EllipsoidHead):
             p[inside] += (margin - sd[inside])[:, None] * self.normal(p[inside])
         return p
 
-    def ray_hit(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        o = np.ascontiguousarray(np.broadcast_to(origins, np.shape(dirs)), dtype=np.float64)
-        d = np.ascontiguousarray(dirs, dtype=np.float64)
-        out = np.full(len(d), np.inf)
-        locs, rays, _ = self._mesh.ray.intersects_location(o, d, multiple_hits=False)
-        if len(rays):
-            out[rays] = np.linalg.norm(locs - o[rays], axis=1)
-        return out
-
-    def hit(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Ray distances and normals interpolated from the mesh's vertex normals."""
-        import trimesh
+    @staticmethod
+    def _cast(mesh, origins: np.ndarray, dirs: np.ndarray):
+        """First hits of rays on mesh: distances (inf for a miss), the rays hit, their
+        triangles and the hit points."""
         o = np.ascontiguousarray(np.broadcast_to(origins, np.shape(dirs)), dtype=np.float64)
         d = np.ascontiguousarray(dirs, dtype=np.float64)
         t = np.full(len(d), np.inf)
-        n = np.zeros_like(d)
-        locs, rays, tris = self._mesh.ray.intersects_location(o, d, multiple_hits=False)
+        locs, rays, tris = mesh.ray.intersects_location(o, d, multiple_hits=False)
         if len(rays):
             t[rays] = np.linalg.norm(locs - o[rays], axis=1)
-            bary = trimesh.triangles.points_to_barycentric(self._mesh.triangles[tris], locs)
-            vn = self._mesh.vertex_normals[self._mesh.faces[tris]]       # [k, 3, 3]
-            nn = np.einsum("kj,kjc->kc", bary, vn)
+        return t, rays, tris, locs
+
+    def ray_hit(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        return self._cast(self._mesh, origins, dirs)[0]
+
+    def hit(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ray distances to the shown mesh and its normals there, interpolated from its
+        vertex normals (the views' depth and shade)."""
+        import trimesh
+        m = self._shown
+        t, rays, tris, locs = self._cast(m, origins, dirs)
+        n = np.zeros((len(t), 3))
+        if len(rays):
+            bary = trimesh.triangles.points_to_barycentric(m.triangles[tris], locs)
+            nn = np.einsum("kj,kjc->kc", bary, m.vertex_normals[m.faces[tris]])
             n[rays] = nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-12)
         return t, n
+
+    def occluded(self, eye: np.ndarray, points: np.ndarray, slack: float = 1e-4) -> np.ndarray:
+        """Whether the shown mesh blocks the line of sight from ``eye`` to each point."""
+        v = np.asarray(points) - eye
+        dist = np.linalg.norm(v, axis=-1)
+        return self._cast(self._shown, eye, v / dist[..., None])[0] < dist - slack
 
     def mesh(self, subdivisions: int = 4):
         return self._mesh

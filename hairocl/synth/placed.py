@@ -20,7 +20,8 @@ from .groom import Groom
 from .head import EllipsoidHead, MeshHead
 from .readers import Curves, GroomError, read_groom, read_head
 
-NEAR_HAIR = 0.03    # (m) a head or body mesh is kept this far around the hair's box (_near_hair)
+NEAR_HAIR = 0.03    # (m) a head or body mesh is kept this far around the hair's box for
+#                     collisions and scalp.obj (_near_hair); the views render all of it
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 WORLD_CENTRE = np.array([0.0, 0.0, 1.6])   # the synthetic head's centre
@@ -179,9 +180,9 @@ def place_groom(files: list[str | Path], head_mesh: str | Path | None = None,
         if cut:
             warnings.warn(f"{head_mesh}: {cut} of {len(mesh.faces)} triangles lie over "
                           f"{NEAR_HAIR * 100:g} cm outside the hair's box and are left out of "
-                          f"the render and of scalp.obj: the views show the mesh cut there",
-                          stacklevel=2)
-        head = MeshHead(near)
+                          f"scalp.obj and the strands' collisions; the views show the whole "
+                          f"mesh", stacklevel=2)
+        head = MeshHead(near, shown=mesh)
     else:
         head = None
     flipped = 0
@@ -203,7 +204,8 @@ def place_groom(files: list[str | Path], head_mesh: str | Path | None = None,
 
 def _near_hair(mesh, strands: list[np.ndarray], margin: float = NEAR_HAIR):
     """The part of a head (or body) mesh within ``margin`` of the hair's box: what the
-    strands can touch and the cameras see, so a whole body does not cost a fine grid."""
+    strands can touch, so a whole body does not cost a fine collision grid (the views
+    render the whole mesh: MeshHead's ``shown``)."""
     pts = np.concatenate(strands)
     lo, hi = pts.min(0) - margin, pts.max(0) + margin
     tri = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
