@@ -262,6 +262,16 @@ class GrowthConfig:
                            "scaled by that depth / lift_depth (a quarter at least); 0: b2 at "
                            "every root. Slicked and tied hair lies in a layer under 10 mm: "
                            "ponytail F1 0.36 -> 0.50 (docs/DECISIONS.md)", lo=0.0)
+    lift_run: float = _p(0.0, "m", "E_B^H's lift rises along the hair (not in the paper): at "
+                          "arc length s from the root, b2 is scaled by min(1, s / lift_run), so "
+                          "the hair leaves the scalp at about atan(b2 / lift_run) rather than "
+                          "climbing to b2 in its first segments (at 0, the default, ruby's, "
+                          "wavy's and sparse hair's first 2 mm rise at a median 52 deg, the true "
+                          "hair's at 4-19, and stand 6 mm off the scalp at 10 mm against 1-3). "
+                          "2 mm: small preset F1 +0.034, but the quick rig's wavy -0.062 and "
+                          "fibermesh -0.015 to -0.029: the lift carries hairs up to the layer "
+                          "the cameras see (docs/DECISIONS.md, 'A lift that rises along the "
+                          "hair'); measured, not a default", lo=0.0)
     depth_free: float = _p(0.0, "m", "E_B^D (not in the paper): tips deeper than this inside "
                                      "the hull are pushed out towards the seen layer; 0 (the "
                                      "default) turns it off: it lifts fibermesh's hair but "

@@ -315,6 +315,17 @@ def lift_ramps(depth: np.ndarray, cfg: GrowthConfig) -> np.ndarray | None:
     return (cfg.b1 + (cfg.b2 - cfg.b1) * scale).astype(np.float32)
 
 
+def lift_along(lift: np.ndarray | None, R: int, s: float, cfg: GrowthConfig
+               ) -> np.ndarray | None:
+    """The E_B^H ramp starts [R] at arc length s (m) from the root: each hair's (lift, or
+    growth.b2) scaled by min(1, s / growth.lift_run) above growth.b1; lift itself where
+    growth.lift_run is 0 or s has passed it."""
+    if cfg.lift_run <= 0 or s >= cfg.lift_run:
+        return lift
+    full = np.full(R, cfg.b2, np.float32) if lift is None else lift
+    return (cfg.b1 + (full - cfg.b1) * (s / cfg.lift_run)).astype(np.float32)
+
+
 def _segment(obs: Observer, step: SegmentStep, P: np.ndarray, pd: np.ndarray, l: int,
              ls: float, trust: np.ndarray | None = None, lift: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -406,13 +417,14 @@ def grow(volume: Volume, roots: Roots, theta: np.ndarray, confidence: np.ndarray
             break
         P, pd = tips[active], prev[active]
         n = len(active)
+        lift_l = lift_along(lift, R, l * ls, cfg)
         d, ld_new, has_o = np.empty((n, F, 3), np.float32), np.empty((n, F), np.float32), \
             np.empty((n, F), bool)
         for lo in range(0, n, batch):
             b = slice(lo, min(n, lo + batch))
             d[b], ld_new[b], has_o[b] = _segment(obs, step, P[b], pd[b], l, ls,
                                                  None if trusting is None else trusting[active[b]],
-                                                 None if lift is None else lift[active[b]])
+                                                 None if lift_l is None else lift_l[active[b]])
         new = P + ls * d
         off = None
         if labels is not None and cfg.hair_stop > 0 and l % max(1, cfg.hair_stop_every) == 0:

@@ -10,7 +10,7 @@ import pytest
 
 import hairocl
 from hairocl.strands import (STOP_REASONS, end_counts, finish, hair_reach, label_stubs,
-                             lift_ramps, noise_measure, noise_threshold, not_hair,
+                             lift_along, lift_ramps, noise_measure, noise_threshold, not_hair,
                              reach_pixels, run_noise, trim_tips)
 from hairocl.config import NoiseConfig
 from devices import DEVICE
@@ -256,6 +256,22 @@ def test_lift_follows_the_hull_depth_over_each_root():
     assert np.allclose(got, [1.5e-3, 1.5e-3, 0.75e-3, 0.375e-3, 0.375e-3, 0.375e-3])
     got = lift_ramps(depth, GrowthConfig(lift_depth=12e-3, b1=0.5e-3, b2=1.5e-3))
     assert np.allclose(got[:3], [1.5e-3, 1.5e-3, 1.0e-3]) and (got > 0.5e-3).all()
+
+
+def test_lift_rises_along_the_hair():
+    """growth.lift_run: b2 (each hair's, or growth.b2) scaled by s / lift_run above b1 up to
+    s = lift_run, then the hair's own; off (the ramps untouched) at 0."""
+    from hairocl.config import GrowthConfig
+    own = np.array([1.5e-3, 0.5e-3], np.float32)
+    assert lift_along(own, 2, 1e-3, GrowthConfig(lift_run=0.0)) is own
+    assert lift_along(None, 2, 1e-3, GrowthConfig(lift_run=0.0)) is None
+    cfg = GrowthConfig(lift_run=8e-3, b2=1.5e-3)
+    assert np.allclose(lift_along(own, 2, 2e-3, cfg), own / 4)
+    assert np.allclose(lift_along(None, 2, 4e-3, cfg), [0.75e-3, 0.75e-3])
+    assert lift_along(own, 2, 8e-3, cfg) is own and lift_along(None, 2, 9e-3, cfg) is None
+    cfg = GrowthConfig(lift_run=8e-3, b1=0.5e-3, b2=1.5e-3)
+    got = lift_along(np.array([1.5e-3, 1.0e-3], np.float32), 2, 2e-3, cfg)
+    assert np.allclose(got, [0.75e-3, 0.625e-3]) and (got > cfg.b1).all()
 
 
 class _DepthOnlyVolume:
