@@ -37,9 +37,9 @@ RUBY = DEVSET / "ruby"
 # every view counting for a seed (growth.seed_pixel = 0, fifth session of 2026-12-25; 218 seeded
 # hairs, none before): F1 0.668 -> 0.672, length 0.78 -> 0.78
 # the views showing the whole bust, not only the part near the hair (sixth session of
-# 2026-12-25): F1 0.672 -> 0.671, length 0.78 -> 0.68, keyed hair IoU 0.78 -> 0.74
+# 2026-12-25): F1 0.672 -> 0.671, length 0.77 -> 0.68, keyed hair IoU 0.78 -> 0.74
 F1_FLOOR = 0.60        # measured 0.671 (20,000 roots); 0.655 (roots.beyond_cap); 0.621 before it, 0.577 before the cap; the old defaults 0.000
-LENGTH_FLOOR = 0.6     # measured 0.76; the quadrature bank 0.52; the old defaults 0.02
+LENGTH_FLOOR = 0.6     # measured 0.76, 0.68 with the whole bust in view; the quadrature bank 0.52; the old defaults 0.02
 IOU_FLOOR = 0.70       # measured 0.78 (frame 0), 0.74 with the whole bust in view; the HSV rule alone 0.52
 
 
